@@ -1,0 +1,39 @@
+# The two commands of the README: `make demo` and `make test`. Each sets everything up on a fresh
+# machine (system library, virtualenv, package) and then runs.
+PY_SYS ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-all setup system-deps bench lint
+
+demo: setup
+	$(PY) -m momagen.demo --out outputs/demo
+
+test: setup lint
+	$(PY) -m pytest -q
+
+# Every test, including the long ones marked `slow`.
+test-all: setup lint
+	$(PY) -m pytest -q -m ""
+
+lint: setup
+	$(VENV)/bin/ruff check momagen tests tools benchmarks
+
+bench: setup
+	$(PY) benchmarks/bench_core.py
+
+setup: system-deps $(STAMP)
+
+# open3d needs libusb-1.0 at import time; a fresh Debian machine does not have it.
+system-deps:
+	@if ! ldconfig -p | grep -q libusb-1.0.so.0; then \
+		echo "installing Debian package libusb-1.0-0 (needed by open3d)"; \
+		apt-get update -qq && apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	fi
+
+$(STAMP): setup.cfg pyproject.toml
+	@command -v $(PY_SYS) >/dev/null || { echo "momagen needs Python 3.11 ($(PY_SYS) not found)"; exit 1; }
+	test -x $(PY) || $(PY_SYS) -m venv $(VENV)
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $(STAMP)

@@ -1,0 +1,140 @@
+"""Rerun recordings: the scene, the robot and camera images on timelines, saved to one ``.rrd``.
+
+Entity layout (open the file with ``rerun FILE.rrd``)::
+
+    world/bodies/<name>          every scene body: shapes logged once, pose on the timeline
+    world/robot/<link>           every robot link: shapes once, pose on the timeline
+    world/robot/cameras/<name>   camera pinhole + rgb / depth / segmentation images
+    <anything>/log               text events (search nodes, failures, ...)
+
+Shapes are logged once as static data under ``.../shapes`` and moved by a ``Transform3D`` on the
+entity itself, so a long recording stays small. The library never prints: a recorder is passed
+in by whoever wants one, and code that gets ``None`` logs nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import rerun as rr
+
+from momagen.geometry import matrix_to_quat
+from momagen.robot import RobotSpec, read_urdf_shapes
+from momagen.scene import SceneSpec, Shape
+
+
+class CameraFrame(Protocol):
+    """What :meth:`Recorder.log_camera` needs of a rendered image (see ``sim_backends.base``)."""
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    segmentation: np.ndarray
+    K: np.ndarray
+    T_world_camera: np.ndarray
+
+
+def _transform(T: np.ndarray) -> rr.Transform3D:
+    return rr.Transform3D(translation=T[:3, 3], rotation=rr.Quaternion(xyzw=matrix_to_quat(T[:3, :3])))
+
+
+def _rgba8(rgba: Iterable[float]) -> list[int]:
+    return [int(round(255 * max(0.0, min(1.0, c)))) for c in rgba]
+
+
+class Recorder:
+    """A rerun recording stream saved to ``path``; timelines are set with :meth:`set_time`."""
+
+    def __init__(self, path: str | Path, app_id: str = "momagen") -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream(app_id)
+        self.rec.save(str(self.path))
+        self._robot_links: tuple[str, ...] = ()
+
+    def set_time(self, timeline: str, step: int) -> None:
+        self.rec.set_time(timeline, sequence=int(step))
+
+    def log_shapes(self, entity: str, shapes: Iterable[Shape]) -> None:
+        """Log primitives (in the entity's frame) once, as static data."""
+        by_kind: dict[str, list[Shape]] = {"box": [], "cylinder": [], "sphere": []}
+        for s in shapes:
+            by_kind[s.kind].append(s)
+        solid = rr.components.FillMode.Solid
+        if boxes := by_kind["box"]:
+            self.rec.log(f"{entity}/shapes/boxes", rr.Boxes3D(
+                half_sizes=[np.array(s.size) / 2 for s in boxes], centers=[s.T_body_shape[:3, 3] for s in boxes],
+                quaternions=[rr.Quaternion(xyzw=matrix_to_quat(s.T_body_shape[:3, :3])) for s in boxes],
+                colors=[_rgba8(s.rgba) for s in boxes], fill_mode=solid), static=True)
+        if cyls := by_kind["cylinder"]:
+            self.rec.log(f"{entity}/shapes/cylinders", rr.Cylinders3D(
+                lengths=[s.size[1] for s in cyls], radii=[s.size[0] for s in cyls],
+                centers=[s.T_body_shape[:3, 3] for s in cyls],
+                quaternions=[rr.Quaternion(xyzw=matrix_to_quat(s.T_body_shape[:3, :3])) for s in cyls],
+                colors=[_rgba8(s.rgba) for s in cyls], fill_mode=solid), static=True)
+        if spheres := by_kind["sphere"]:
+            self.rec.log(f"{entity}/shapes/spheres", rr.Ellipsoids3D(
+                half_sizes=[[s.size[0]] * 3 for s in spheres], centers=[s.T_body_shape[:3, 3] for s in spheres],
+                colors=[_rgba8(s.rgba) for s in spheres], fill_mode=solid), static=True)
+
+    def log_scene(self, scene: SceneSpec, root: str = "world/bodies") -> None:
+        """Every body's shapes (static) and its initial pose."""
+        for body in scene.bodies:
+            self.log_shapes(f"{root}/{body.name}", body.shapes)
+            self.rec.log(f"{root}/{body.name}", _transform(body.T_world_body), static=body.is_static)
+
+    def log_robot_model(self, spec: RobotSpec, root: str = "world/robot") -> None:
+        """The robot's visual shapes per link, static; poses come with :meth:`log_link_poses`."""
+        shapes = read_urdf_shapes(spec.urdf_path, "visual")
+        self._robot_links = tuple(link for link, s in shapes.items() if s)
+        for link in self._robot_links:
+            self.log_shapes(f"{root}/{link}", shapes[link])
+
+    @property
+    def robot_links(self) -> tuple[str, ...]:
+        """Links that have shapes, i.e. whose poses are worth logging."""
+        return self._robot_links
+
+    def log_link_poses(self, T_world_link: Mapping[str, np.ndarray], root: str = "world/robot") -> None:
+        for link, T in T_world_link.items():
+            self.rec.log(f"{root}/{link}", _transform(T))
+
+    def log_body_poses(self, T_world_body: Mapping[str, np.ndarray], root: str = "world/bodies") -> None:
+        for name, T in T_world_body.items():
+            self.rec.log(f"{root}/{name}", _transform(T))
+
+    def log_camera(self, entity: str, frame: CameraFrame, depth_far_m: float = 10.0) -> None:
+        """A camera pinhole at its pose (body convention: forward-left-up) with its three images."""
+        h, w = frame.depth_m.shape
+        self.rec.log(entity, _transform(frame.T_world_camera))
+        self.rec.log(entity, rr.Pinhole(image_from_camera=frame.K, width=w, height=h,
+                                        camera_xyz=rr.ViewCoordinates.FLU, image_plane_distance=0.3))
+        self.rec.log(f"{entity}/rgb", rr.Image(frame.rgb))
+        depth = np.where(frame.depth_m < depth_far_m, frame.depth_m, 0.0).astype(np.float32)
+        self.rec.log(f"{entity}/depth", rr.DepthImage(depth, meter=1.0))
+        self.rec.log(f"{entity}/segmentation", rr.SegmentationImage(np.maximum(frame.segmentation, 0).astype(np.uint16)))
+
+    def log_path(self, entity: str, points_xyz: np.ndarray, color: Iterable[float] = (0.1, 0.6, 1.0, 1.0)) -> None:
+        self.rec.log(entity, rr.LineStrips3D([np.asarray(points_xyz)], colors=[_rgba8(color)], radii=0.01))
+
+    def log_points(self, entity: str, points_xyz: np.ndarray, colors: np.ndarray | None = None,
+                   radius: float = 0.02, labels: list[str] | None = None) -> None:
+        self.rec.log(entity, rr.Points3D(np.asarray(points_xyz), colors=colors, radii=radius, labels=labels))
+
+    def log_text(self, entity: str, text: str, level: str = "INFO") -> None:
+        self.rec.log(entity, rr.TextLog(text, level=level))
+
+    def log_scalar(self, entity: str, value: float) -> None:
+        self.rec.log(entity, rr.Scalars(float(value)))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,104 @@
+"""The robot spec: loading, validation against the URDF, and the errors a user sees."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from momagen.errors import SpecError, UnknownNameError
+from momagen.robot import GROUPS, available_robots, load_robot
+
+R1_DIR = Path(__file__).resolve().parents[1] / "momagen" / "robots" / "r1"
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_robot("r1")
+
+
+def write_spec(tmp_path: Path, edit) -> Path:
+    """Copy the R1 spec + URDF into tmp_path, apply ``edit`` to the parsed YAML, write it back."""
+    shutil.copy(R1_DIR / "r1.urdf", tmp_path / "r1.urdf")
+    data = yaml.safe_load((R1_DIR / "robot.yaml").read_text())
+    edit(data)
+    path = tmp_path / "robot.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_r1_is_registered_and_complete(spec):
+    assert "r1" in available_robots()
+    assert spec.action_dim == 21
+    assert [g for g, _ in spec.action_layout] == ["base", "torso", "left_arm", "left_gripper", "right_arm", "right_gripper"]
+    assert [len(spec.joint_groups[g]) for g in GROUPS] == [3, 4, 6, 2, 6, 2]
+    assert len(spec.joint_names) == 23
+    assert set(spec.cameras) >= {"eyes", "left_wrist", "right_wrist"}
+    assert spec.head_camera == "eyes"
+    assert spec.arm_workspace_heading_rad == pytest.approx((-math.pi / 4, math.pi / 4))
+    # Every joint has position and velocity limits from the URDF.
+    lo, hi = spec.limits()
+    assert np.all(lo < hi) and np.all(spec.velocity_limits() > 0)
+
+
+def test_action_layout_round_trip(spec):
+    q = spec.keyframe_q("untucked", (1.0, -2.0, 0.5))
+    a = spec.action_from_q(q, gripper_cmd=(1.0, -1.0))
+    sl = spec.action_slices()
+    assert a.shape == (21,)
+    np.testing.assert_allclose(a[sl["base"]], [1.0, -2.0, 0.5])
+    np.testing.assert_allclose(a[sl["left_arm"]], spec.keyframes["untucked"]["left_arm"])
+    assert a[sl["left_gripper"]][0] == 1.0 and a[sl["right_gripper"]][0] == -1.0
+
+
+def test_camera_intrinsics(spec):
+    cam = spec.cameras["eyes"]
+    K = cam.intrinsics(128, 128)
+    # A point on the top image edge is at half the vertical field of view.
+    assert math.degrees(2 * math.atan(64 / K[1, 1])) == pytest.approx(cam.fov_y_deg)
+
+
+def test_unknown_robot_lists_valid():
+    with pytest.raises(UnknownNameError, match="r1"):
+        load_robot("r2d2")
+
+
+def test_wrong_urdf_path_names_file_and_field(tmp_path):
+    path = write_spec(tmp_path, lambda d: d.update(urdf="missing.urdf"))
+    with pytest.raises(SpecError) as err:
+        load_robot(path)
+    assert err.value.file == str(path) and err.value.field == "urdf"
+    assert "missing.urdf" in str(err.value)
+
+
+@pytest.mark.parametrize("edit, field, words", [
+    (lambda d: d["joint_groups"]["torso"].append("no_such_joint"), "joint_groups.torso", "no_such_joint"),
+    (lambda d: d["arms"]["left"].update(eef_frame="hand"), "arms.left.eef_frame", "hand"),
+    (lambda d: d["keyframes"]["canonical"].update(torso=[9.0, 0.0, 0.0, 0.0]), "keyframes.canonical.torso", "limits"),
+    (lambda d: d["keyframes"]["canonical"].update(torso=[0.0, 0.0]), "keyframes.canonical.torso", "4 numbers"),
+    (lambda d: d["cameras"]["eyes"].update(width="wide"), "cameras.eyes.width", "int"),
+    (lambda d: d.pop("head_camera"), "head_camera", "missing"),
+    (lambda d: d["action_layout"].pop(), "action_layout", "exactly once"),
+    (lambda d: d.update(colour="red"), "colour", "unknown field"),
+])
+def test_malformed_spec_names_the_field(tmp_path, edit, field, words):
+    path = write_spec(tmp_path, edit)
+    with pytest.raises(SpecError) as err:
+        load_robot(path)
+    assert err.value.field == field
+    assert str(path) in str(err.value) and words in str(err.value)
+
+
+def test_broken_yaml_and_urdf(tmp_path):
+    bad = tmp_path / "robot.yaml"
+    bad.write_text("name: [unclosed\n")
+    with pytest.raises(SpecError, match="not valid YAML"):
+        load_robot(bad)
+    path = write_spec(tmp_path, lambda d: None)
+    (tmp_path / "r1.urdf").write_text("<robot><link name='a'>")
+    with pytest.raises(SpecError, match="cannot read the URDF"):
+        load_robot(path)
