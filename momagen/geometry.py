@@ -107,3 +107,15 @@ def rotation_angle(R: np.ndarray) -> float:
 def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     """Position (m) and orientation (rad) distance between two transforms."""
     return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
+
+
+def T_look_at(eye_world: Sequence[float], target_world: Sequence[float], up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera pose in the body convention (+x forward, +y left, +z up) at ``eye`` looking at ``target``."""
+    eye, target = np.asarray(eye_world, float), np.asarray(target_world, float)
+    x = target - eye
+    x /= np.linalg.norm(x)
+    y = np.cross(np.asarray(up, float), x)
+    if np.linalg.norm(y) < 1e-9:  # looking straight up or down: any horizontal left axis will do
+        y = np.cross((1.0, 0.0, 0.0), x)
+    y /= np.linalg.norm(y)
+    return make_T(eye, R=np.column_stack([x, y, np.cross(x, y)]))
