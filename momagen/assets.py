@@ -33,30 +33,54 @@ CERAMIC: Rgba = (0.95, 0.95, 0.97, 1.0)
 
 
 @dataclass(frozen=True)
+class Surface:
+    """A horizontal rectangle objects can stand on: its centre frame (z on the surface) in the
+    body frame and its half extents (m) along that frame's x and y."""
+
+    name: str
+    T_body_surface: np.ndarray
+    half_extents: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class Kind:
-    """How to build one kind of body. ``build(params) -> shapes``; defaults document every param."""
+    """How to build one kind of body. ``build(params) -> shapes``; defaults document every param;
+    ``surfaces(params)`` lists where other objects may be placed on it."""
 
     name: str
     build: Callable[[dict[str, Any]], list[Shape]]
     defaults: dict[str, Any]
     category: str
     friction: float
+    surfaces: Callable[[dict[str, Any]], list[Surface]] | None = None
 
 
 KINDS: dict[str, Kind] = {}
 
 
-def register_kind(name: str, category: str, friction: float = 0.8, **defaults: Any):
+def register_kind(name: str, category: str, friction: float = 0.8,
+                  surfaces: Callable[[dict[str, Any]], list[Surface]] | None = None, **defaults: Any):
     """Decorator registering a shape builder under ``name`` with its parameter defaults.
 
     ``mass`` is a parameter of every kind (0 for static bodies)."""
 
     def wrap(fn: Callable[[dict[str, Any]], list[Shape]]) -> Callable[[dict[str, Any]], list[Shape]]:
         defaults.setdefault("mass", 0.0)
-        KINDS[name] = Kind(name, fn, dict(defaults), category, friction)
+        KINDS[name] = Kind(name, fn, dict(defaults), category, friction, surfaces)
         return fn
 
     return wrap
+
+
+def body_surfaces(body: BodySpec) -> dict[str, Surface]:
+    """The named placement surfaces of a body (empty for kinds that have none)."""
+    k = KINDS[body.kind]
+    return {s.name: s for s in k.surfaces(body.params)} if k.surfaces else {}
+
+
+def _top(p: dict[str, Any], margin: float = 0.03) -> list[Surface]:
+    lx, ly = p["size"][0], p["size"][1]
+    return [Surface("top", T_from_xyz_rpy((0.0, 0.0, p["height"])), (lx / 2 - margin, ly / 2 - margin))]
 
 
 def build_body(name: str, kind: str, T_world_body: np.ndarray, params: dict[str, Any] | None = None,
@@ -117,14 +141,14 @@ def _wall(p):
     return [box(p["size"], (0, 0, p["size"][2] / 2), WALL)]
 
 
-@register_kind("table", "furniture", size=[1.2, 0.8], height=0.75, top=0.04)
+@register_kind("table", "furniture", surfaces=_top, size=[1.2, 0.8], height=0.75, top=0.04)
 def _table(p):
     lx, ly = p["size"]
     h, t = p["height"], p["top"]
     return [box((lx, ly, t), (0, 0, h - t / 2), LIGHT_WOOD)] + legs(lx, ly, h - t, 0.05, WOOD)
 
 
-@register_kind("counter", "furniture", size=[1.6, 0.6], height=0.9, top=0.04)
+@register_kind("counter", "furniture", surfaces=_top, size=[1.6, 0.6], height=0.9, top=0.04)
 def _counter(p):
     """A solid cabinet with a stone top (kitchen countertop, bar counter)."""
     lx, ly = p["size"]
@@ -133,7 +157,13 @@ def _counter(p):
             box((lx, ly, t), (0, 0, h - t / 2), STONE)]
 
 
-@register_kind("sink", "furniture", size=[1.0, 0.6], height=0.9, basin=[0.45, 0.36, 0.22], top=0.04)
+def _sink_surfaces(p: dict[str, Any]) -> list[Surface]:
+    bx, by, depth = p["basin"]
+    return [Surface("basin", T_from_xyz_rpy((0.0, 0.0, p["height"] - depth)), (bx / 2 - 0.02, by / 2 - 0.02))]
+
+
+@register_kind("sink", "furniture", surfaces=_sink_surfaces, size=[1.0, 0.6], height=0.9, basin=[0.45, 0.36, 0.22],
+               top=0.04)
 def _sink(p):
     """A cabinet whose top has a rectangular basin; the basin floor is at height - basin depth."""
     lx, ly = p["size"]
@@ -150,16 +180,27 @@ def _sink(p):
     return shapes
 
 
-@register_kind("shelf", "furniture", size=[0.9, 0.4, 1.6], boards=4, board=0.03)
+def _shelf_board_z(p: dict[str, Any]) -> list[float]:
+    """Height (m) of the centre of each board, lowest at 0.1 m, top one flush with the top."""
+    lz, n, t = p["size"][2], int(p["boards"]), p["board"]
+    return [min(0.1 + i * (lz - 0.1) / max(n - 1, 1), lz - t / 2) for i in range(n)]
+
+
+def _shelf_surfaces(p: dict[str, Any]) -> list[Surface]:
+    lx, ly, _ = p["size"]
+    t = p["board"]
+    return [Surface(f"board{i}", T_from_xyz_rpy((0.0, -t / 2, z + t / 2)), (lx / 2 - t - 0.03, (ly - t) / 2 - 0.03))
+            for i, z in enumerate(_shelf_board_z(p))]
+
+
+@register_kind("shelf", "furniture", surfaces=_shelf_surfaces, size=[0.9, 0.4, 1.6], boards=4, board=0.03)
 def _shelf(p):
-    """Open shelf: two side panels, a back panel and ``boards`` horizontal boards (lowest at 0.1 m)."""
+    """Open shelf (open towards -y): two side panels, a back panel and ``boards`` boards."""
     lx, ly, lz = p["size"]
-    n, t = int(p["boards"]), p["board"]
+    t = p["board"]
     shapes = [box((t, ly, lz), (sx * (lx / 2 - t / 2), 0, lz / 2), WOOD) for sx in (-1, 1)]
     shapes.append(box((lx, t, lz), (0, ly / 2 - t / 2, lz / 2), WOOD))
-    for i in range(n):
-        z = 0.1 + i * (lz - 0.1) / max(n - 1, 1)
-        shapes.append(box((lx - 2 * t, ly - t, t), (0, -t / 2, min(z, lz - t / 2)), LIGHT_WOOD))
+    shapes += [box((lx - 2 * t, ly - t, t), (0, -t / 2, z), LIGHT_WOOD) for z in _shelf_board_z(p)]
     return shapes
 
 
@@ -181,9 +222,23 @@ def _teacup(p):
         box((0.03, 0.01, 0.035), (-(r + w + 0.013), 0, h * 0.55), blue)]
 
 
-@register_kind("plate", "object", friction=0.9, radius=0.11, thickness=0.018, mass=0.3)
+@register_kind("plate", "object", friction=0.9, radius=0.115, rim=0.022, rim_height=0.03, thickness=0.008,
+               foot_radius=0.06, foot_height=0.025, mass=0.3, segments=16)
 def _plate(p):
-    return [cylinder(p["radius"], p["thickness"], (0, 0, p["thickness"] / 2), CERAMIC)]
+    """A plate on a foot ring with a low vertical rim that a gripper pinches from above.
+
+    Identical plates stack foot-on-base: ``foot_height + thickness > rim_height`` keeps the upper
+    plate's rim clear of the lower one's."""
+    fh, t, rh, rim = p["foot_height"], p["thickness"], p["rim_height"], p["rim"]
+    inner = p["radius"] - rim / 2
+    # Contacts between plates are box-on-box: the foot is a ring of boxes and the base disk collides
+    # as its inscribed square (the disk itself is drawn only). With cylinders, PyBullet lets a plate
+    # sink ~8 mm into the one below and a stack of three slides apart within a second.
+    foot = ring(p["foot_radius"] - 0.01, fh, 0.01, 0.0, CERAMIC, 8)
+    side = inner * math.sqrt(2.0)
+    base = [Shape("cylinder", (inner, t), T_from_xyz_rpy((0, 0, fh + t / 2)), CERAMIC, collide=False),
+            box((side, side, t), (0, 0, fh + t / 2), CERAMIC)]
+    return foot + base + ring(inner, rh, rim / 2, fh, CERAMIC, int(p["segments"]))
 
 
 @register_kind("frying_pan", "object", friction=0.9, radius=0.12, depth=0.045, wall=0.006, handle=0.18, mass=0.8,

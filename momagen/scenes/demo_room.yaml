@@ -1,6 +1,6 @@
 # A furnished room for the scripted demo, the core benchmark and the backend tests.
-# The robot starts in the middle of the room facing +x, towards the dining table with a cup.
-robot: {base: [0.0, 0.0, 0.0], keyframe: canonical}
+# The robot starts south-west of the dining table; the demo drives it there to pick the cup.
+robot: {base: [-1.4, -1.0, 0.6], keyframe: canonical}
 bodies:
   - {name: floor, kind: floor, pose: [0.0, 0.0, 0.0, 0.0], params: {size: [8.0, 7.0]}}
   - {name: wall_north, kind: wall, pose: [0.0, 3.5, 0.0, 0.0], params: {size: [8.0, 0.1, 2.6]}}

@@ -1,0 +1,134 @@
+"""Core timings on one CPU core, printed as one JSON object.
+
+    python benchmarks/bench_core.py [--ik-samples 1000] [--seed 0]
+
+Keys: ``fk_us`` (one frame, full FK), ``ik_arm_ms_median`` / ``ik_arm_success`` (6-D pose of one
+arm, random reachable targets), ``ik_arm_torso_ms_median`` / ``ik_arm_torso_success``,
+``collision_check_us`` (whole robot, self + furnished room, collision-free poses),
+``physics_ms_per_control_step`` (demo room, robot moving, 30 Hz), ``render_ms_128`` /
+``render_ms_256`` (eyes camera, RGB + depth + segmentation, demo room) and
+``raycast_us_per_ray`` (batches of 1000 rays into the room). Targets (issue 2): single-arm IK
+median <= 2 ms at >= 0.99 success, collision check <= 50 us, physics <= 1 ms per control step.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from momagen.collision import CollisionWorld  # noqa: E402
+from momagen.kinematics import Kinematics  # noqa: E402
+from momagen.robot import RobotSpec, load_robot  # noqa: E402
+from momagen.scene import load_scene  # noqa: E402
+from momagen.scripted import joint_ramp  # noqa: E402
+from momagen.sim_backends import make_backend  # noqa: E402
+
+DEMO_ROOM = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
+
+
+def random_q(spec: RobotSpec, rng: np.random.Generator, groups: tuple[str, ...]) -> np.ndarray:
+    """Untucked pose with ``groups`` drawn uniformly in their limits and a random base pose."""
+    q = spec.keyframe_q("untucked", (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-np.pi, np.pi)))
+    for g in groups:
+        lo, hi = spec.limits(spec.joint_groups[g])
+        q[spec.group_indices(g)] = rng.uniform(lo, hi)
+    return q
+
+
+def bench_ik(spec: RobotSpec, kin: Kinematics, rng: np.random.Generator, n: int, with_torso: bool) -> tuple[float, float]:
+    times, ok = [], 0
+    groups = ("torso", "left_arm", "right_arm") if with_torso else ("left_arm", "right_arm")
+    for i in range(n):
+        side = ("left", "right")[i % 2]
+        q_true = random_q(spec, rng, groups)
+        target = kin.fk(q_true, spec.arms[side].eef_frame)
+        seed = spec.keyframe_q("untucked", tuple(q_true[spec.group_indices("base")]))
+        solve = kin.solve_arm_torso if with_torso else kin.solve_arm
+        t0 = time.perf_counter()
+        result = solve(side, target, seed, rng)
+        times.append(time.perf_counter() - t0)
+        ok += result.success
+    return 1e3 * statistics.median(times), ok / n
+
+
+def bench_collision(spec: RobotSpec, world: CollisionWorld, rng: np.random.Generator) -> float:
+    """Median over collision-free poses spread through the room (a planner's typical query)."""
+    poses = []
+    while len(poses) < 200:
+        q = spec.keyframe_q(("canonical", "untucked")[len(poses) % 2],
+                            (rng.uniform(-3, 3), rng.uniform(-2.8, 2.8), rng.uniform(-np.pi, np.pi)))
+        q[spec.group_indices("torso")] += rng.normal(0, 0.05, 4)
+        if not world.in_collision(q):
+            poses.append(q)
+    reps = 20
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        for q in poses:
+            world.in_collision(q)
+    return 1e6 * (time.perf_counter() - t0) / (reps * len(poses))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--ik-samples", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    rng = np.random.default_rng(args.seed)
+    spec = load_robot("r1")
+    scene = load_scene(DEMO_ROOM)
+    kin = Kinematics(spec)
+    out: dict[str, float] = {}
+
+    q = spec.keyframe_q("untucked")
+    frame = spec.arms["left"].eef_frame
+    n = 20000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        kin.fk(q, frame)
+    out["fk_us"] = 1e6 * (time.perf_counter() - t0) / n
+
+    out["ik_arm_ms_median"], out["ik_arm_success"] = bench_ik(spec, kin, rng, args.ik_samples, with_torso=False)
+    out["ik_arm_torso_ms_median"], out["ik_arm_torso_success"] = bench_ik(spec, kin, rng, args.ik_samples // 2, True)
+    out["collision_check_us"] = bench_collision(spec, CollisionWorld(spec, scene), rng)
+
+    with make_backend("pybullet", spec) as backend:
+        backend.load_scene(scene)
+        q0 = backend.joint_positions()
+        q1 = spec.keyframe_q("untucked", (0.3, 0.1, 0.2))
+        actions = [spec.action_from_q(qq) for qq in joint_ramp(spec, q0, q1, backend.control_dt, min_steps=150)]
+        t0 = time.perf_counter()
+        for a in actions:
+            backend.step(a)
+        out["physics_ms_per_control_step"] = 1e3 * (time.perf_counter() - t0) / len(actions)
+        for size in (128, 256):
+            backend.render(spec.head_camera, size, size)  # first render builds caches
+            reps = 20
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                backend.render(spec.head_camera, size, size)
+            out[f"render_ms_{size}"] = 1e3 * (time.perf_counter() - t0) / reps
+        origins = np.tile([0.0, 0.0, 1.2], (1000, 1))
+        dirs = rng.normal(size=(1000, 3))
+        ends = origins + 8.0 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+        reps = 20
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            backend.ray_cast(origins, ends)
+        out["raycast_us_per_ray"] = 1e6 * (time.perf_counter() - t0) / (reps * len(origins))
+    print(json.dumps({k: round(v, 4) for k, v in out.items()}))
+
+
+if __name__ == "__main__":
+    main()

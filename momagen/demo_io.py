@@ -1,0 +1,487 @@
+"""Demos on disk: robomimic's HDF5 layout, written step by step from a backend and read back.
+
+One layout serves the source demo of a task (``tasks/<name>/source_demo.hdf5``, one demo) and the
+generated datasets (many), so :mod:`momagen.replay` and :mod:`momagen.lint` read both::
+
+    /                                 attrs: format, task, task_path, robot, backend, backend_config (JSON),
+                                             control_hz, level, method, seed (-1: none), source_demo,
+                                             config (JSON), scene (JSON: the task's default scene, every body
+                                             with kind, parameters and pose), annotation (JSON: the source
+                                             demo's), env_args (JSON)
+    data/                             attrs: the same, plus total (number of steps over all demos)
+    data/demo_<i>/                    attrs: num_samples T, annotation (JSON, "null" if none),
+                                             scene (JSON: this demo's exact initial scene), object_names (JSON),
+                                             joint_names (JSON), state_layout (JSON), success (-1/0/1)
+        actions                       (T, 21)  the action applied at step t (robot.action_layout)
+        states                        (T, K)   flat state [q | qd | pose of each object], see state_layout
+        rewards, dones                (T,)     1 at the last step (reward only if the demo succeeded)
+        obs/joint_pos, obs/joint_vel  (T, 23)  robot.joint_names order (m, rad; m/s, rad/s)
+        obs/base_pose                 (T, 3)   x, y (m), yaw (rad) in the world
+        obs/left_eef_pose, right_...  (T, 7)   eef frame in the world: position (m), quaternion xyzw
+        obs/gripper_width             (T, 2)   jaw opening (m), left and right
+        obs/proprio                   (T, 21)  base velocity in the base frame (vx, vy m/s, wz rad/s), torso 4,
+                                               left arm 6, right arm 6, gripper widths 2
+        datagen_info/eef_pose         (T, 2, 7) left, right
+        datagen_info/base_pose        (T, 3)
+        datagen_info/gripper_width    (T, 2)
+        datagen_info/held_objects     (T, 2)   str: what each gripper holds ("" for nothing)
+        datagen_info/object_poses/<n> (T, 7)   body frame of each recorded object in the world
+        datagen_info/subtask_boundaries (P, 2, 3) int: per phase and arm (left, right): phase start,
+                                               mp_end_step, subtask_term_step; -1 for an idle arm
+        final/                        the same states, obs/ and datagen_info/ keys with 1 row: the state after
+                                      the last action
+
+Row ``t`` of ``states``, ``obs`` and ``datagen_info`` is observed *before* ``actions[t]`` is applied, as
+in robomimic; ``final`` holds the state after the last one. A phase starts at the previous phase's
+end step (0 for the first).
+
+Files use the HDF5 1.8 format (``libver=("v108", "v108")``) rather than ``latest``: a ``latest`` file
+whose writer is killed keeps its "open for write" flag and cannot be opened again without
+``h5clear``, while a 1.8 file keeps every demo that was flushed. :class:`DemoWriter` writes each demo
+completely and flushes before the next starts, so an interrupted generation run loses only the demo
+in progress.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from momagen.assets import build_body
+from momagen.errors import SpecError
+from momagen.geometry import T_to_pos_quat, make_T
+from momagen.robot import SIDES, RobotSpec
+from momagen.scene import SceneSpec
+
+log = logging.getLogger(__name__)
+
+FORMAT = "momagen-demo-1"
+LIBVER = ("v108", "v108")
+OBS_KEYS = ("joint_pos", "joint_vel", "base_pose", "left_eef_pose", "right_eef_pose", "gripper_width", "proprio")
+NOTHING = ""
+
+
+def pose7(T: np.ndarray) -> np.ndarray:
+    """4x4 transform -> (7,) position (m) and quaternion xyzw."""
+    pos, quat = T_to_pos_quat(np.asarray(T, float))
+    return np.concatenate([pos, quat])
+
+
+def T_from_pose7(p: np.ndarray) -> np.ndarray:
+    return make_T(p[:3], p[3:7])
+
+
+@dataclass
+class Frames:
+    """Robot and object states at N instants (N rows each)."""
+
+    q: np.ndarray  # (N, n_joints)
+    qd: np.ndarray  # (N, n_joints)
+    base_pose: np.ndarray  # (N, 3) x, y, yaw
+    eef_pose: np.ndarray  # (N, 2, 7) left, right; position + quaternion xyzw
+    gripper_width: np.ndarray  # (N, 2) m
+    held: list[tuple[str | None, str | None]]  # (left, right) per row
+    object_poses: dict[str, np.ndarray]  # name -> (N, 7)
+    proprio: np.ndarray  # (N, 21)
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+    @classmethod
+    def stack(cls, rows: Sequence[Frames]) -> Frames:
+        names = list(rows[0].object_poses) if rows else []
+        return cls(*(np.concatenate([getattr(r, k) for r in rows]) for k in ("q", "qd", "base_pose", "eef_pose",
+                                                                               "gripper_width")),
+                   held=[h for r in rows for h in r.held],
+                   object_poses={n: np.concatenate([r.object_poses[n] for r in rows]) for n in names},
+                   proprio=np.concatenate([r.proprio for r in rows]))
+
+    def states(self) -> np.ndarray:
+        """Flat states (N, K): q, qd, then each object's pose (see :func:`state_layout`)."""
+        return np.concatenate([self.q, self.qd, *self.object_poses.values()], axis=1)
+
+
+def state_layout(n_joints: int, object_names: Sequence[str]) -> list[dict[str, Any]]:
+    """Where each quantity sits in a row of ``states``: key, start column, size."""
+    out = [{"key": "q", "start": 0, "size": n_joints}, {"key": "qd", "start": n_joints, "size": n_joints}]
+    for i, name in enumerate(object_names):
+        out.append({"key": f"object_pose/{name}", "start": 2 * n_joints + 7 * i, "size": 7})
+    return out
+
+
+@dataclass
+class Demo:
+    """One demo in memory: ``actions[t]`` applied after observing ``obs`` row t; ``final`` after the last.
+
+    ``scene`` is the exact initial scene (:func:`scene_to_dict`); ``attrs`` the dataset metadata
+    (filled by :func:`load_demo`); ``success`` None when unknown."""
+
+    actions: np.ndarray  # (T, action_dim)
+    obs: Frames
+    final: Frames
+    scene: dict[str, Any]
+    joint_names: tuple[str, ...]
+    annotation: dict[str, Any] | None = None
+    success: bool | None = None
+    attrs: dict[str, Any] = field(default_factory=dict)
+    name: str = "demo_0"
+    path: Path | None = None
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        return tuple(self.obs.object_poses)
+
+    def initial_object_poses(self) -> dict[str, np.ndarray]:
+        """Exact initial ``T_world_body`` of every scene body, as loaded into the simulator."""
+        return {b["name"]: np.array(b["T_world_body"], float) for b in self.scene["bodies"]}
+
+    def held_at(self, step: int) -> tuple[str | None, str | None]:
+        """What the (left, right) grippers hold before action ``step`` (``num_steps``: after the last)."""
+        return self.final.held[0] if step == self.num_steps else self.obs.held[step]
+
+
+# ------------------------------------------------------------------ scenes and annotations as JSON
+
+def scene_to_dict(scene: SceneSpec) -> dict[str, Any]:
+    """A scene as JSON-able data that rebuilds it exactly (poses as 4x4 lists, full parameters)."""
+    return {"robot_start": {"base": list(scene.robot_base_xyyaw), "keyframe": scene.robot_keyframe},
+            "bodies": [{"name": b.name, "kind": b.kind, "params": _jsonable(b.params),
+                        "T_world_body": np.asarray(b.T_world_body, float).tolist()} for b in scene.bodies]}
+
+
+def scene_from_data(data: dict[str, Any], where: str = "<demo scene>") -> SceneSpec:
+    """Inverse of :func:`scene_to_dict`; kinds and parameters are checked like a scene file's."""
+    try:
+        bodies = tuple(build_body(b["name"], b["kind"], np.array(b["T_world_body"], float), b["params"], file=where,
+                                  field_name=f"bodies[{i}]") for i, b in enumerate(data["bodies"]))
+        start = data["robot_start"]
+        base = tuple(float(v) for v in start["base"])
+        return SceneSpec(bodies, base, str(start["keyframe"]))  # type: ignore[arg-type]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SpecError(where, "scene", f"is not a scene description ({exc!r})") from None
+
+
+def annotation_from_phases(phases: Sequence[Any]) -> dict[str, Any]:
+    """The annotation of :class:`momagen.task.Phase` objects in the ``task.yaml`` schema."""
+    out = []
+    for ph in phases:
+        entry: dict[str, Any] = {"type": ph.type}
+        for side in SIDES:
+            a = ph.arms.get(side)
+            entry[side] = None if a is None else {
+                "object_ref": a.object_ref, "attached_obj": a.attached_obj, "mp_end_step": a.mp_end_step,
+                "subtask_term_step": a.subtask_term_step, "retract_type": a.retract_type,
+                "symmetric_object": a.symmetric_object}
+        out.append(entry)
+    return {"phases": out}
+
+
+def subtask_boundaries(annotation: dict[str, Any]) -> np.ndarray:
+    """(P, 2, 3) int: per phase and arm (left, right) the phase start, mp_end_step and
+    subtask_term_step; -1 for an idle arm. A phase starts at the previous one's end."""
+    phases = annotation["phases"]
+    out = np.full((len(phases), len(SIDES), 3), -1, dtype=np.int64)
+    start = 0
+    for i, ph in enumerate(phases):
+        ends = []
+        for j, side in enumerate(SIDES):
+            a = ph.get(side)
+            if a is not None:
+                out[i, j] = (start, a["mp_end_step"], a["subtask_term_step"])
+                ends.append(a["subtask_term_step"])
+        start = max(ends, default=start)
+    return out
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+# ------------------------------------------------------------------ recording from a backend
+
+class StepRecorder:
+    """Records a run of ``backend`` step by step into a :class:`Demo`.
+
+    Create it right after ``load_scene`` (it snapshots the scene spec as the initial scene). Each
+    :meth:`record` observes the state, then applies the action (robomimic's convention: a row
+    holds the observation the action was chosen from); :meth:`finish` adds the final state.
+    ``object_names`` defaults to every movable body of the scene."""
+
+    def __init__(self, backend: Any, spec: RobotSpec | None = None, object_names: Sequence[str] | None = None) -> None:
+        if spec is not None and spec.name != backend.robot.name:
+            raise ValueError(f"spec '{spec.name}' is not the backend's robot '{backend.robot.name}'")
+        self.backend = backend
+        self.spec: RobotSpec = backend.robot
+        scene = backend.scene
+        self.object_names = tuple(object_names) if object_names is not None else tuple(
+            b.name for b in scene.bodies if not b.is_static)
+        if backend.time_s > 0.0:
+            log.warning("recording starts %.3f s after load_scene: a replay from the scene spec will not match",
+                        backend.time_s)
+        self.scene = scene_to_dict(scene)
+        sl = self.spec.group_indices
+        self._base, self._torso = sl("base"), sl("torso")
+        self._arms = np.concatenate([sl("left_arm"), sl("right_arm")])
+        self._rows: list[Frames] = []
+        self._actions: list[np.ndarray] = []
+
+    def __len__(self) -> int:
+        return len(self._actions)
+
+    def observe(self) -> Frames:
+        """The current state as one row."""
+        b, spec = self.backend, self.spec
+        q, qd = b.joint_positions(), b.joint_velocities()
+        x, y, yaw = b.base_pose()
+        widths = np.array([b.gripper_width(s) for s in SIDES])
+        c, s = np.cos(yaw), np.sin(yaw)
+        vx, vy, wz = qd[self._base]
+        v_base = [c * vx + s * vy, -s * vx + c * vy, wz]
+        proprio = np.concatenate([v_base, q[self._torso], q[self._arms], widths])
+        return Frames(q=q[None], qd=qd[None], base_pose=np.array([[x, y, yaw]]),
+                      eef_pose=np.stack([pose7(b.link_pose(spec.arms[s].eef_frame)) for s in SIDES])[None],
+                      gripper_width=widths[None], held=[tuple(b.held_object(s) for s in SIDES)],  # type: ignore[list-item]
+                      object_poses={n: pose7(b.object_pose(n))[None] for n in self.object_names},
+                      proprio=proprio[None])
+
+    def record(self, action: np.ndarray) -> None:
+        """Observe, then apply ``action`` for one control step."""
+        row = self.observe()
+        self.backend.step(action)
+        self._rows.append(row)
+        self._actions.append(np.asarray(action, float).copy())
+
+    def finish(self, annotation: dict[str, Any] | None = None, success: bool | None = None) -> Demo:
+        """The recorded demo, with the state after the last action as ``final``."""
+        if not self._actions:
+            raise ValueError("nothing was recorded")
+        return Demo(actions=np.stack(self._actions), obs=Frames.stack(self._rows), final=self.observe(),
+                    scene=self.scene, joint_names=self.spec.joint_names, annotation=annotation, success=success)
+
+
+# ------------------------------------------------------------------ writing
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """Metadata stored with every file, so that any demo can be replayed and regenerated."""
+
+    task: str
+    robot: str
+    backend: str
+    backend_config: dict[str, Any]
+    control_hz: float
+    task_path: str = ""
+    level: str = "source"  # D0, D1, D2 for generated data
+    method: str = "source"  # how the demos were made: scripted, teleop, momagen, ...
+    seed: int = -1  # -1: none
+    source_demo: str = ""  # the source demo a generated dataset came from
+    config: dict[str, Any] = field(default_factory=dict)  # the generation config
+    scene: dict[str, Any] = field(default_factory=dict)  # the task's default scene (scene_to_dict)
+    annotation: dict[str, Any] | None = None  # the source demo's annotation (annotation_from_phases)
+
+    def env_args(self) -> dict[str, Any]:
+        """robomimic's ``env_args``: what is needed to rebuild the environment."""
+        return {"env_name": self.task, "type": "momagen", "env_version": FORMAT,
+                "env_kwargs": {"task": self.task, "task_path": self.task_path, "robot": self.robot,
+                               "backend": self.backend, "backend_config": self.backend_config,
+                               "control_hz": self.control_hz}}
+
+    def attrs(self) -> dict[str, Any]:
+        return {"format": FORMAT, "task": self.task, "task_path": self.task_path, "robot": self.robot,
+                "backend": self.backend, "backend_config": json.dumps(_jsonable(self.backend_config)),
+                "control_hz": float(self.control_hz), "level": self.level, "method": self.method,
+                "seed": int(self.seed), "source_demo": self.source_demo, "config": json.dumps(_jsonable(self.config)),
+                "scene": json.dumps(self.scene), "annotation": json.dumps(self.annotation),
+                "env_args": json.dumps(_jsonable(self.env_args()))}
+
+
+def _write_frames(g: h5py.Group, frames: Frames) -> None:
+    g.create_dataset("states", data=frames.states())
+    obs = g.create_group("obs")
+    obs["joint_pos"], obs["joint_vel"], obs["base_pose"] = frames.q, frames.qd, frames.base_pose
+    obs["left_eef_pose"], obs["right_eef_pose"] = frames.eef_pose[:, 0], frames.eef_pose[:, 1]
+    obs["gripper_width"], obs["proprio"] = frames.gripper_width, frames.proprio
+    info = g.create_group("datagen_info")
+    info["eef_pose"], info["base_pose"], info["gripper_width"] = frames.eef_pose, frames.base_pose, frames.gripper_width
+    held = np.array([[h or NOTHING for h in row] for row in frames.held], dtype=object).reshape(len(frames), len(SIDES))
+    info.create_dataset("held_objects", data=held, dtype=h5py.string_dtype())
+    poses = info.create_group("object_poses")
+    for name, p in frames.object_poses.items():
+        poses[name] = p
+
+
+def write_demo(group: h5py.Group, demo: Demo) -> None:
+    """Write ``demo`` into an empty group (``data/demo_<i>``)."""
+    T = demo.num_steps
+    if len(demo.obs) != T or len(demo.final) != 1:
+        raise ValueError(f"demo has {T} actions, {len(demo.obs)} observations and {len(demo.final)} final rows")
+    group.attrs["num_samples"] = T
+    group.attrs["annotation"] = json.dumps(demo.annotation)
+    group.attrs["scene"] = json.dumps(demo.scene)
+    group.attrs["object_names"] = json.dumps(list(demo.object_names))
+    group.attrs["joint_names"] = json.dumps(list(demo.joint_names))
+    group.attrs["state_layout"] = json.dumps(state_layout(len(demo.joint_names), demo.object_names))
+    group.attrs["success"] = -1 if demo.success is None else int(demo.success)
+    group.create_dataset("actions", data=np.asarray(demo.actions, float))
+    dones = np.zeros(T)
+    dones[-1] = 1.0
+    group["dones"], group["rewards"] = dones, dones * float(bool(demo.success))
+    _write_frames(group, demo.obs)
+    _write_frames(group.create_group("final"), demo.final)
+    if demo.annotation is not None:
+        group["datagen_info"].create_dataset("subtask_boundaries", data=subtask_boundaries(demo.annotation))
+
+
+class DemoWriter:
+    """Appends demos to ``path`` as ``data/demo_<i>``, each written completely and flushed.
+
+    ``mode`` "w" replaces the file, "a" continues numbering after its demos."""
+
+    def __init__(self, path: str | Path, info: DatasetInfo, mode: str = "w") -> None:
+        if mode not in ("w", "a"):
+            raise ValueError(f"mode must be 'w' or 'a', got {mode!r}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.file = h5py.File(self.path, mode, libver=LIBVER)
+        data = self.file.require_group("data")
+        for key, value in info.attrs().items():
+            self.file.attrs[key] = value
+            data.attrs[key] = value
+        self._next = 1 + max((int(k.split("_")[1]) for k in data if k.startswith("demo_")), default=-1)
+        data.attrs["total"] = int(sum(data[k].attrs["num_samples"] for k in data if k.startswith("demo_")))
+        self.file.flush()
+
+    def append(self, demo: Demo) -> str:
+        """Write one demo and flush; returns its group name."""
+        name = f"demo_{self._next}"
+        data = self.file["data"]
+        write_demo(data.create_group(name), demo)
+        data.attrs["total"] = int(data.attrs["total"]) + demo.num_steps
+        self.file.flush()
+        self._next += 1
+        return name
+
+    def close(self) -> None:
+        if self.file.id.valid:
+            self.file.close()
+
+    def __enter__(self) -> DemoWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ------------------------------------------------------------------ reading
+
+def _open(path: Path) -> h5py.File:
+    if not path.is_file():
+        raise SpecError(path, None, "demo file does not exist")
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise SpecError(path, None, f"is not a readable HDF5 file ({exc})") from None
+
+
+def _demo_keys(f: h5py.File, path: Path) -> list[str]:
+    if "data" not in f or not isinstance(f["data"], h5py.Group):
+        raise SpecError(path, "data", "is missing: not a robomimic-style demo file (expected data/demo_<i>)")
+    keys = [k for k in f["data"] if k.startswith("demo_") and k[5:].isdigit()]
+    return sorted(keys, key=lambda k: int(k[5:]))
+
+
+def list_demos(path: str | Path) -> list[str]:
+    """Names of the demos in a file (``demo_0``, ``demo_1``, ...) in index order."""
+    path = Path(path)
+    with _open(path) as f:
+        return _demo_keys(f, path)
+
+
+def _attr_value(v: Any) -> Any:
+    if isinstance(v, bytes):
+        v = v.decode()
+    if isinstance(v, np.generic):
+        v = v.item()
+    return v
+
+
+def read_attrs(attrs: h5py.AttributeManager) -> dict[str, Any]:
+    """HDF5 attributes as Python values; JSON strings are decoded."""
+    out = {}
+    for k, v in attrs.items():
+        v = _attr_value(v)
+        if k in ("backend_config", "config", "scene", "env_args", "annotation", "object_names", "joint_names",
+                 "state_layout") and isinstance(v, str):
+            v = json.loads(v)
+        out[k] = v
+    return out
+
+
+def _read_frames(g: h5py.Group, object_names: Sequence[str], where: str) -> Frames:
+    def get(key: str) -> np.ndarray:
+        if key not in g:
+            raise KeyError(f"{where}/{key}")
+        return np.asarray(g[key][()])
+
+    held_raw = get("datagen_info/held_objects")
+    held = [tuple((_attr_value(h) or None) for h in row) for row in held_raw]
+    return Frames(q=get("obs/joint_pos"), qd=get("obs/joint_vel"), base_pose=get("obs/base_pose"),
+                  eef_pose=get("datagen_info/eef_pose"), gripper_width=get("obs/gripper_width"),
+                  held=held, object_poses={n: get(f"datagen_info/object_poses/{n}") for n in object_names},  # type: ignore[misc]
+                  proprio=get("obs/proprio"))
+
+
+def load_demo(path: str | Path, index: int = 0) -> Demo:
+    """Read ``data/demo_<index>`` of ``path``; layout problems are :class:`SpecError` naming the key."""
+    path = Path(path)
+    with _open(path) as f:
+        keys = _demo_keys(f, path)
+        name = f"demo_{index}"
+        if name not in keys:
+            raise SpecError(path, f"data/{name}", f"no such demo; the file has {', '.join(keys) or 'no demos'}")
+        g = f["data"][name]
+        where = f"data/{name}"
+        try:
+            attrs = read_attrs(g.attrs)
+            object_names = attrs["object_names"]
+            obs = _read_frames(g, object_names, where)
+            if "final" not in g:
+                raise KeyError(f"{where}/final")
+            final = _read_frames(g["final"], object_names, f"{where}/final")
+            actions = np.asarray(g["actions"][()], float)
+            demo = Demo(actions=actions, obs=obs, final=final, scene=attrs["scene"],
+                        joint_names=tuple(attrs["joint_names"]), annotation=attrs.get("annotation"),
+                        success=None if attrs.get("success", -1) < 0 else bool(attrs["success"]),
+                        attrs=read_attrs(f["data"].attrs), name=name, path=path)
+        except KeyError as exc:
+            missing = str(exc.args[0]) if exc.args else "?"
+            raise SpecError(path, missing if missing.startswith("data/") else f"{where}.attrs.{missing}",
+                            "is missing: not a momagen demo file (see momagen.demo_io)") from None
+    T = demo.num_steps
+    arrays = {"obs/joint_pos": obs.q, "obs/base_pose": obs.base_pose, "datagen_info/eef_pose": obs.eef_pose,
+              **{f"datagen_info/object_poses/{n}": p for n, p in obs.object_poses.items()}}
+    for key, arr in arrays.items():
+        if arr.shape[0] != T:
+            raise SpecError(path, f"{where}/{key}", f"has {arr.shape[0]} rows but the demo has {T} actions")
+    if len(obs.held) != T or len(final) != 1:
+        raise SpecError(path, f"{where}/datagen_info/held_objects", f"has {len(obs.held)} rows, expected {T}")
+    return demo

@@ -1,0 +1,125 @@
+"""Dust on a container's floor and a tool that wipes it off: the state of ``dust_removed``.
+
+Dust is virtual: ``count`` point markers laid on the floor of a body (the frying pan) in that
+body's frame, so they move with it, and removed for good when the tool's bristles come within
+:data:`TOUCH_DISTANCE_M` of them. Nothing is added to the simulator, so dust costs no contacts and
+behaves the same in every backend; it is evaluated once per control step.
+
+* Layout: a sunflower (Vogel) spiral, ``r_i = R sqrt((i + 0.5) / N)``, ``theta_i = i * golden
+  angle``, which covers a disc evenly for any ``N`` and depends on nothing but ``N`` and ``R``, so
+  every run of a task has the same dust.
+* Floor: the top of the highest shape whose footprint covers the body's origin (the pan's bottom
+  disc). Markers sit on it.
+* Bristles: the tool's lowest shape (the brush's bristle block), as its oriented bounding box in
+  the tool frame; distance from a marker to that box is exact for boxes and conservative for
+  cylinders and spheres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from momagen.scene import BodySpec, Shape
+
+TOUCH_DISTANCE_M = 0.015
+"""A marker is removed when the bristle box comes this close (m)."""
+GOLDEN_ANGLE_RAD = math.pi * (3.0 - math.sqrt(5.0))
+
+
+def sunflower_disc(count: int, radius_m: float) -> np.ndarray:
+    """``count`` points (count x 2, m) spread evenly over a disc of ``radius_m`` centred at the origin."""
+    i = np.arange(count, dtype=float)
+    r = radius_m * np.sqrt((i + 0.5) / count)
+    theta = i * GOLDEN_ANGLE_RAD
+    return np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+
+
+def shape_half_extents(shape: Shape) -> np.ndarray:
+    """Half extents (3,) of a shape's bounding box in its own frame (m)."""
+    if shape.kind == "box":
+        return np.asarray(shape.size, float) / 2.0
+    if shape.kind == "cylinder":
+        return np.array([shape.size[0], shape.size[0], shape.size[1] / 2.0])
+    return np.full(3, shape.size[0])
+
+
+def _aabb_in_body(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned bounds (min, max) of a shape's bounding box in the body frame."""
+    half = shape_half_extents(shape)
+    R, t = shape.T_body_shape[:3, :3], shape.T_body_shape[:3, 3]
+    extent = np.abs(R) @ half
+    return t - extent, t + extent
+
+
+def floor_height_m(body: BodySpec) -> float:
+    """Height (m, body frame) of the floor of a container: the top of the highest colliding shape
+    whose footprint contains the body origin; 0 if there is none."""
+    tops = [hi[2] for lo, hi in map(_aabb_in_body, (s for s in body.shapes if s.collide))
+            if lo[0] <= 0.0 <= hi[0] and lo[1] <= 0.0 <= hi[1]]
+    return float(max(tops)) if tops else 0.0
+
+
+def bristle_shape(tool: BodySpec) -> Shape:
+    """The tool's lowest colliding shape (its working end when it lies as specified)."""
+    shapes = [s for s in tool.shapes if s.collide] or list(tool.shapes)
+    return min(shapes, key=lambda s: float(_aabb_in_body(s)[0][2]))
+
+
+def distance_to_box(points_world: np.ndarray, T_world_box: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
+    """Euclidean distance (N,) from points (N x 3) to an oriented box (0 inside)."""
+    local = (points_world - T_world_box[:3, 3]) @ T_world_box[:3, :3]
+    outside = np.abs(local) - half_extents
+    return np.linalg.norm(np.maximum(outside, 0.0), axis=1)
+
+
+@dataclass
+class DustState:
+    """Markers in the container's body frame (N x 3, m) and which of them are gone."""
+
+    positions_body: np.ndarray
+    removed: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.removed.size)
+
+    @property
+    def removed_count(self) -> int:
+        return int(self.removed.sum())
+
+    @property
+    def fraction_removed(self) -> float:
+        return self.removed_count / self.count if self.count else 0.0
+
+    def to_dict(self) -> dict[str, object]:
+        return {"count": self.count, "removed": self.removed_count, "fraction_removed": round(self.fraction_removed, 4)}
+
+
+class Dust:
+    """The dust on ``container`` and the bristles of ``tool`` that remove it."""
+
+    def __init__(self, container: BodySpec, tool: BodySpec, count: int, radius_m: float) -> None:
+        xy = sunflower_disc(count, radius_m)
+        z = np.full((count, 1), floor_height_m(container))
+        self.state = DustState(np.hstack([xy, z]), np.zeros(count, dtype=bool))
+        bristles = bristle_shape(tool)
+        self.T_tool_bristles = bristles.T_body_shape.copy()
+        self.bristle_half_extents = shape_half_extents(bristles)
+
+    def positions_world(self, T_world_container: np.ndarray) -> np.ndarray:
+        """Marker positions (N x 3, m) in the world for the container's current pose."""
+        return self.state.positions_body @ T_world_container[:3, :3].T + T_world_container[:3, 3]
+
+    def update(self, T_world_container: np.ndarray, T_world_tool: np.ndarray) -> int:
+        """Remove the markers the bristles touch now; returns how many were removed by this call."""
+        left = ~self.state.removed
+        if not left.any():
+            return 0
+        d = distance_to_box(self.positions_world(T_world_container)[left], T_world_tool @ self.T_tool_bristles,
+                            self.bristle_half_extents)
+        hit = np.flatnonzero(left)[d <= TOUCH_DISTANCE_M]
+        self.state.removed[hit] = True
+        return int(hit.size)

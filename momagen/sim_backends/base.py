@@ -1,0 +1,457 @@
+"""The one narrow interface between momagen and a physics simulator.
+
+Everything above this layer (replay, data generation, rendering of datasets, tests) talks to a
+:class:`SimBackend` and to the plain frozen dataclasses of this module, never to a simulator's
+own API, so that another engine (SAPIEN's CPU PhysX, which simulates but cannot render without a
+GPU) can be added without changing a caller.
+
+Conventions:
+
+* joint vectors follow ``robot.joint_names`` order (base x, y in m and yaw in rad first);
+* an action follows ``robot.action_layout``: absolute base (x, y, yaw) targets in the world,
+  absolute torso and arm joint targets, and one gripper command per hand in [-1, 1]
+  (-1 open, +1 closed);
+* poses are 4x4 transforms ``T_world_frame``; a body's frame is the one of its
+  :class:`~momagen.scene.BodySpec` (bottom centre), a link's is its URDF link frame;
+* cameras use the body convention (+x forward, +y left, +z up); images use the pinhole
+  convention of :meth:`~momagen.robot.CameraSpec.intrinsics` (u right, v down, principal point
+  at the image centre).
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from momagen.errors import MomagenError, SpecError, UnknownNameError
+from momagen.robot import ArmSpec, RobotSpec
+from momagen.scene import BodySpec, SceneSpec, Shape
+
+GRASP_MODES = ("physical", "assisted")
+
+
+class ActionError(MomagenError, ValueError):
+    """An action or joint vector of the wrong shape or with non-finite values."""
+
+
+@dataclass(frozen=True)
+class BackendConfig:
+    """Simulation settings shared by every backend (a backend ignores what it cannot honour).
+
+    The defaults were measured in ``demo_room`` with PyBullet (see the test and the module
+    docstring of :mod:`momagen.sim_backends.pybullet_backend`).
+    """
+
+    control_hz: float = 30.0
+    """Rate of :meth:`SimBackend.step` (Hz); one control step holds one action."""
+    physics_hz: float = 60.0
+    """Physics rate (Hz); must be an integer multiple of ``control_hz``. In ``demo_room`` with
+    PyBullet, 60 Hz with 20 solver iterations holds a lifted cup upright (tilt < 1 degree) and a
+    control step takes about 0.9 ms; 120 and 240 Hz hold no better and cost 2x and 4x."""
+    grasp_mode: str = "physical"
+    """``physical``: objects are held by finger friction only. ``assisted``: additionally, a fixed
+    joint attaches the object to the palm while the gripper is commanded closed and every finger
+    link touches it."""
+    gravity: float = -9.81
+    """Acceleration along world z (m/s^2)."""
+    solver_iterations: int = 20
+    """Constraint-solver iterations per physics step. Fewer let a squeezed object creep: with 10, a
+    0.6 kg cup pivots 18 degrees in the hand while the base drives; with 20, under 1 degree."""
+    contact_erp: float = 0.5
+    """Fraction of a contact's penetration removed per physics step (0-1]; higher keeps squeezing
+    fingers from sinking into thin walls."""
+    joint_gain_per_s: float = 40.0
+    """Joint tracking bandwidth (1/s): each motor asks for velocity gain * (target - q), clipped to
+    the URDF velocity limit, with at most the URDF effort."""
+    finger_friction: float = 1.5
+    """Coulomb friction of the finger links (a pair uses the product with the other body's)."""
+    rolling_friction: float = 0.0
+    """Rolling-resistance coefficient (m) given to static bodies (floors, furniture). 0.01 stops a
+    bottle rolling at 0.3 m/s within 3 cm (0 lets it roll 2.4 m; handled cups do not roll), but it
+    adds two solver rows per resting contact, +0.3 ms per control step in ``demo_room``, so it is
+    off by default. PyBullet combines a pair as ``r_a * mu_b + mu_a * r_b``: on static bodies only,
+    robot-object contacts stay free of these rows."""
+    spinning_friction: float = 0.002
+    """Torsional friction coefficient (m) about the contact normal, given to static bodies like
+    ``rolling_friction`` (cheap: one row per contact)."""
+    finger_spinning_friction: float = 0.02
+    """Torsional friction coefficient (m) of the finger links (resists an object pivoting about the
+    grasp axis)."""
+    self_collision: bool = True
+    """Collide robot links with each other (adjacent links and ``collision_ignore`` pairs skipped)."""
+    assisted_max_force: float = 400.0
+    """Largest force (N) the assisted-grasp joint applies to keep the object on the palm."""
+
+    def __post_init__(self) -> None:
+        where = "BackendConfig"
+        for name in ("control_hz", "physics_hz", "joint_gain_per_s", "assisted_max_force"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise SpecError(where, name, f"must be a positive number, got {value!r}")
+        ratio = self.physics_hz / self.control_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise SpecError(where, "physics_hz", f"must be an integer multiple of control_hz ({self.control_hz}), "
+                                                 f"got {self.physics_hz}")
+        if self.joint_gain_per_s > self.physics_hz:
+            raise SpecError(where, "joint_gain_per_s", f"must not exceed physics_hz ({self.physics_hz}), "
+                                                       f"got {self.joint_gain_per_s}")
+        if self.grasp_mode not in GRASP_MODES:
+            raise SpecError(where, "grasp_mode", f"must be one of {', '.join(GRASP_MODES)}, got {self.grasp_mode!r}")
+        if not (isinstance(self.gravity, (int, float)) and math.isfinite(self.gravity)):
+            raise SpecError(where, "gravity", f"must be a finite number (m/s^2), got {self.gravity!r}")
+        if not (isinstance(self.contact_erp, (int, float)) and 0.0 < self.contact_erp <= 1.0):
+            raise SpecError(where, "contact_erp", f"must be in (0, 1], got {self.contact_erp!r}")
+        if not (isinstance(self.solver_iterations, int) and self.solver_iterations >= 1):
+            raise SpecError(where, "solver_iterations", f"must be an integer >= 1, got {self.solver_iterations!r}")
+        for name in ("finger_friction", "rolling_friction", "spinning_friction", "finger_spinning_friction"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise SpecError(where, name, f"must be a number >= 0, got {value!r}")
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control step."""
+        return int(round(self.physics_hz / self.control_hz))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "BackendConfig") -> BackendConfig:
+        """Strict merge over the defaults: an unknown key is a :class:`SpecError` listing the valid ones."""
+        valid = {f.name for f in fields(cls)}
+        unknown = set(data) - valid
+        if unknown:
+            raise SpecError(where, sorted(unknown)[0], f"unknown setting; valid ones are {', '.join(sorted(valid))}")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class Contact:
+    """One contact point. ``link_*`` is a URDF link name for the robot, the body name otherwise.
+
+    ``position`` (m, world) lies on body A; ``normal`` (unit, world) points from B towards A;
+    ``distance`` (m) is negative when the bodies interpenetrate; ``normal_force`` in N.
+    """
+
+    body_a: str
+    link_a: str
+    body_b: str
+    link_b: str
+    position: np.ndarray
+    normal: np.ndarray
+    distance: float
+    normal_force: float
+
+
+@dataclass(frozen=True, eq=False)
+class RayHits:
+    """Results of N rays. Misses have ``body_id`` -1, ``fraction`` 1, ``position`` the ray end
+    and a zero ``normal``. ``fraction`` is the hit distance over the ray length."""
+
+    hit: np.ndarray  # (N,) bool
+    body_id: np.ndarray  # (N,) int
+    fraction: np.ndarray  # (N,) float
+    position: np.ndarray  # (N, 3) m, world
+    normal: np.ndarray  # (N, 3) unit, world
+
+
+@dataclass(frozen=True, eq=False)
+class CameraImage:
+    """One rendered view.
+
+    ``rgb`` (H, W, 3) uint8; ``depth_m`` (H, W) float32, distance along the optical axis (+x of the
+    camera body frame) in m, ``far`` where nothing was hit; ``segmentation`` (H, W) int32 body ids
+    (:meth:`SimBackend.object_id`, :attr:`SimBackend.robot_id`), -1 for background; ``K`` the 3x3
+    pinhole matrix; ``T_world_camera`` the camera body frame (+x forward, +z up).
+    """
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    segmentation: np.ndarray
+    K: np.ndarray
+    T_world_camera: np.ndarray
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """An assisted-grasp attachment: ``obj`` held by the palm of arm ``side``.
+
+    ``T_palm_object`` maps the object's body frame to the palm link's URDF frame."""
+
+    side: str
+    obj: str
+    T_palm_object: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class SimState:
+    """A full snapshot: physics plus the backend's own state (motor targets, gripper commands,
+    attachments). Only valid for the backend and scene load that produced it.
+
+    The readable fields are informative copies; ``native`` is what the backend restores from.
+    """
+
+    backend: str
+    scene_token: int
+    time_s: float
+    q: np.ndarray
+    qd: np.ndarray
+    object_poses: dict[str, np.ndarray]
+    joint_targets: np.ndarray
+    gripper_cmd: tuple[float, float]
+    attachments: tuple[Attachment, ...]
+    native: Any = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class MassProperties:
+    """Mass (kg), centre-of-mass frame ``T_body_com`` (axes parallel to the body's) and the diagonal
+    of the inertia tensor about it in those axes (kg m^2), for uniform density over the colliding
+    shapes. Products of inertia are dropped: PyBullet misplaces the collision shapes of a multibody
+    whose base inertial frame is rotated, so the frame stays axis-aligned."""
+
+    mass: float
+    T_body_com: np.ndarray
+    inertia_diag: np.ndarray
+
+
+def _shape_volume_inertia(kind: str, size: tuple[float, ...]) -> tuple[float, np.ndarray]:
+    """Volume (m^3) and inertia per unit density (m^5) about the shape's own centre."""
+    if kind == "box":
+        x, y, z = size
+        v = x * y * z
+        return v, np.diag([y * y + z * z, x * x + z * z, x * x + y * y]) * v / 12.0
+    if kind == "cylinder":
+        r, length = size
+        v = math.pi * r * r * length
+        ixy = v * (3 * r * r + length * length) / 12.0
+        return v, np.diag([ixy, ixy, v * r * r / 2.0])
+    r = size[0]
+    v = 4.0 / 3.0 * math.pi * r ** 3
+    return v, np.eye(3) * 0.4 * v * r * r
+
+
+def shapes_volume(shapes: tuple[Shape, ...] | list[Shape]) -> float:
+    """Total volume (m^3) of primitive shapes, overlaps counted twice."""
+    return float(sum(_shape_volume_inertia(s.kind, s.size)[0] for s in shapes))
+
+
+def mass_properties(body: BodySpec) -> MassProperties:
+    """Centre of mass and inertia of ``body`` from its colliding shapes (all shapes if none collide),
+    for backends that need them explicitly. Static bodies get the identity frame."""
+    shapes = [s for s in body.shapes if s.collide] or list(body.shapes)
+    if body.is_static or not shapes:
+        return MassProperties(0.0, np.eye(4), np.zeros(3))
+    parts = [(_shape_volume_inertia(s.kind, s.size), s.T_body_shape) for s in shapes]
+    total_v = sum(v for (v, _), _ in parts)
+    com = sum(v * T[:3, 3] for (v, _), T in parts) / total_v
+    inertia = np.zeros((3, 3))
+    for (v, I_shape), T in parts:
+        R, d = T[:3, :3], T[:3, 3] - com
+        inertia += R @ I_shape @ R.T + v * (d @ d * np.eye(3) - np.outer(d, d))
+    T_body_com = np.eye(4)
+    T_body_com[:3, 3] = com
+    return MassProperties(body.mass, T_body_com, np.maximum(np.diag(inertia) * body.mass / total_v, 1e-9))
+
+
+class SimBackend(abc.ABC):
+    """A simulated robot in a scene, stepped at ``config.control_hz`` with 21-D-style actions.
+
+    Use as a context manager (or call :meth:`close`). Call :meth:`load_scene` before anything else;
+    it can be called again to start over in another scene.
+    """
+
+    name: ClassVar[str] = "abstract"
+
+    def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
+        self.robot = robot
+        self.config = config or BackendConfig()
+        self._scene: SceneSpec | None = None
+
+    # ---------------------------------------------------------------- lifecycle
+    @abc.abstractmethod
+    def load_scene(self, scene: SceneSpec) -> None:
+        """Replace the world by ``scene``; the robot at ``scene.robot_base_xyyaw`` in keyframe
+        ``scene.robot_keyframe`` with its grippers open, holding that configuration."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Release the simulator. Idempotent."""
+
+    def __enter__(self) -> SimBackend:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def scene(self) -> SceneSpec:
+        if self._scene is None:
+            raise MomagenError(f"{self.name} backend: no scene is loaded; call load_scene(scene) first")
+        return self._scene
+
+    @property
+    def control_dt(self) -> float:
+        """Duration (s) of one :meth:`step`."""
+        return 1.0 / self.config.control_hz
+
+    # ---------------------------------------------------------------- stepping
+    @property
+    @abc.abstractmethod
+    def time_s(self) -> float:
+        """Simulated time (s) since the scene was loaded."""
+
+    @abc.abstractmethod
+    def step(self, action: np.ndarray) -> None:
+        """Hold ``action`` (shape ``(robot.action_dim,)``, layout ``robot.action_layout``) for one
+        control step. Targets are clipped to the joint limits and approached no faster than the
+        URDF velocity limits; gripper commands are clipped to [-1, 1]. A finger blocked by an
+        object short of its target squeezes it with ``robot.gripper.max_force``."""
+
+    # ---------------------------------------------------------------- state reads
+    @abc.abstractmethod
+    def joint_positions(self) -> np.ndarray:
+        """Joint positions (m or rad), ``robot.joint_names`` order."""
+
+    @abc.abstractmethod
+    def joint_velocities(self) -> np.ndarray:
+        """Joint velocities (m/s or rad/s), ``robot.joint_names`` order."""
+
+    def base_pose(self) -> tuple[float, float, float]:
+        """Base (x m, y m, yaw rad in [-pi, pi)) in the world."""
+        x, y, yaw = self.joint_positions()[self.robot.group_indices("base")]
+        return float(x), float(y), float((yaw + math.pi) % (2 * math.pi) - math.pi)
+
+    @abc.abstractmethod
+    def link_pose(self, link: str) -> np.ndarray:
+        """``T_world_link`` of a URDF link frame of the robot."""
+
+    @abc.abstractmethod
+    def object_pose(self, name: str) -> np.ndarray:
+        """``T_world_body`` of a scene body (its BodySpec frame)."""
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        """Names of the scene bodies, in scene order."""
+        return self.scene.names
+
+    @abc.abstractmethod
+    def object_id(self, name: str) -> int:
+        """The id of a scene body in segmentation images and ray hits."""
+
+    @property
+    @abc.abstractmethod
+    def robot_id(self) -> int:
+        """The robot's id in segmentation images and ray hits."""
+
+    def gripper_width(self, side: str) -> float:
+        """Jaw opening (m) of arm ``side``: the sum of its finger joint positions."""
+        names = self.robot.joint_names
+        q = self.joint_positions()
+        return float(sum(q[names.index(j)] for j in self.arm(side).gripper_joints))
+
+    @abc.abstractmethod
+    def held_object(self, side: str) -> str | None:
+        """The body held by arm ``side``: in physical mode the dynamic body touched by every finger
+        link, in assisted mode the attached body; None if there is none."""
+
+    @abc.abstractmethod
+    def contacts(self, body_a: str | None = None, body_b: str | None = None) -> list[Contact]:
+        """Contact points from the last physics step, optionally only those of ``body_a`` (then
+        reported as body A) and/or ``body_b``. The robot is named ``robot.name``."""
+
+    # ---------------------------------------------------------------- writes
+    @abc.abstractmethod
+    def set_robot_q(self, q: np.ndarray) -> None:
+        """Teleport the robot to ``q`` (zero velocity) and hold it there. Assisted attachments keep
+        their object on the palm."""
+
+    @abc.abstractmethod
+    def set_object_pose(self, name: str, T_world_body: np.ndarray) -> None:
+        """Teleport a scene body (zero velocity); an assisted attachment of it is released."""
+
+    @abc.abstractmethod
+    def save_state(self) -> SimState:
+        """Snapshot everything that determines the future of the simulation.
+
+        A backend may have to reset solver caches to make that possible (PyBullet does), so a
+        save can change the run that follows it slightly; what it guarantees is that restoring
+        the snapshot and stepping repeats that run bit for bit."""
+
+    @abc.abstractmethod
+    def restore_state(self, state: SimState) -> None:
+        """Return to ``state``: the same actions then give the steps that followed its save, bit
+        for bit. States are only valid for the backend and scene load that saved them."""
+
+    @contextmanager
+    def state_saver(self) -> Iterator[SimState]:
+        """Context manager that restores the current state on exit (for samplers that move the world)."""
+        state = self.save_state()
+        try:
+            yield state
+        finally:
+            self.restore_state(state)
+
+    # ---------------------------------------------------------------- sensing
+    def render(self, camera: str, width: int | None = None, height: int | None = None) -> CameraImage:
+        """Render a camera of the robot spec (default size: the spec's)."""
+        if camera not in self.robot.cameras:
+            raise UnknownNameError("camera", camera, self.robot.cameras)
+        cam = self.robot.cameras[camera]
+        return self.render_view(self.link_pose(cam.frame), cam.fov_y_deg, width or cam.width, height or cam.height,
+                                cam.near, cam.far)
+
+    @abc.abstractmethod
+    def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
+                    near: float = 0.05, far: float = 10.0) -> CameraImage:
+        """Render from a free camera (body convention, vertical field of view in degrees, clip
+        planes in m)."""
+
+    @abc.abstractmethod
+    def ray_cast(self, origins: np.ndarray, ends: np.ndarray) -> RayHits:
+        """Cast N rays from ``origins`` (N, 3) to ``ends`` (N, 3) in the world (m)."""
+
+    # ---------------------------------------------------------------- helpers for implementations
+    def arm(self, side: str) -> ArmSpec:
+        """The spec of arm ``side``, or :class:`UnknownNameError` listing the sides."""
+        if side not in self.robot.arms:
+            raise UnknownNameError("arm side", side, self.robot.arms)
+        return self.robot.arms[side]
+
+    def check_action(self, action: np.ndarray) -> np.ndarray:
+        """``action`` as a float array of shape ``(action_dim,)`` with finite values, or :class:`ActionError`."""
+        a = np.asarray(action, dtype=float)
+        n = self.robot.action_dim
+        if a.shape != (n,):
+            layout = ", ".join(f"{g} {k}" for g, k in self.robot.action_layout)
+            raise ActionError(f"action must have shape ({n},) laid out as [{layout}], got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ActionError(f"action has non-finite values at indices {np.flatnonzero(~np.isfinite(a)).tolist()}")
+        return a
+
+    def check_q(self, q: np.ndarray) -> np.ndarray:
+        """``q`` as a float array of shape ``(len(joint_names),)`` with finite values, or :class:`ActionError`."""
+        q = np.asarray(q, dtype=float)
+        n = len(self.robot.joint_names)
+        if q.shape != (n,) or not np.all(np.isfinite(q)):
+            raise ActionError(f"q must be {n} finite values in robot.joint_names order, got shape {q.shape}")
+        return q
+
+    def finger_target(self, command: float) -> float:
+        """Per-finger joint target (m) of a gripper command in [-1, 1] (-1 open, +1 closed)."""
+        g = self.robot.gripper
+        c = min(1.0, max(-1.0, float(command)))
+        return g.open + 0.5 * (c + 1.0) * (g.closed - g.open)
+
+    def finger_command(self, finger_q: float) -> float:
+        """Inverse of :meth:`finger_target`: the command that holds a finger at ``finger_q`` (m)."""
+        g = self.robot.gripper
+        span = g.closed - g.open
+        return min(1.0, max(-1.0, 2.0 * (finger_q - g.open) / span - 1.0)) if span else -1.0

@@ -1,0 +1,605 @@
+"""PyBullet (DIRECT mode, CPU) implementation of :class:`~momagen.sim_backends.base.SimBackend`.
+
+Each instance owns its own physics client (every call passes ``physicsClientId``), so several
+backends can live in one process. The robot's URDF is loaded with a fixed root; its base moves by
+position control of the base joints like any other joint. Each scene body becomes one multibody
+built from its primitive shapes, with the centre of mass and inertia of
+:func:`~momagen.sim_backends.base.mass_properties`; PyBullet reports and sets a body's pose at
+its centre of mass, so every pose read or write converts to the BodySpec frame.
+
+Grasping: the two fingers of a parallel gripper are coupled by a gear constraint (they mirror
+each other, so a squeezed object cannot drift to one joint limit), finger contacts keep friction
+anchors and a little torsional friction (an object does not pivot about the grasp axis). With
+PyBullet's iterative solver, a position-controlled finger pressing on an object reaches a squeeze
+of about ``iterations * finger mass * URDF finger speed * physics rate`` (7 N with the defaults),
+below ``max_force``; driving the finger faster to squeeze harder pushes it through thin walls.
+
+Things about PyBullet that this module works around:
+
+* ``setJointMotorControlArray`` has no ``maxVelocity``; a joint motor keeps the velocity clamp of an
+  earlier ``setJointMotorControl2`` call, so the URDF velocity limits are set once per joint at load
+  and every step sends one array call. Without it the motors ignore the URDF limits.
+* The motor's position gain is per physics step (it asks for ``kp * error / dt``), so the config
+  gives a bandwidth in 1/s and the gain is derived from the physics rate.
+* Collision and visual shape arrays keep only their first 16 shapes (a longer visual array
+  crashes the process): bodies with more shapes carry the rest on fixed links.
+* A multibody whose base inertial frame is rotated gets its collision shapes misplaced, so the
+  inertial frames are kept axis-aligned.
+* Bullet caches contact points between steps and ``saveState``/``restoreState`` do not bring them
+  back faithfully (a compound body's contact manifolds are all restored from the first saved one;
+  maximal-coordinate bodies keep a stale world inertia), so a restored run drifts from the original
+  by 1e-10 to 1e-4. Here a state is the exact joint and body states plus the backend's own state,
+  and saving or restoring empties the contact caches: restore-then-step repeats what followed the
+  save bit for bit. The price is that a save itself perturbs the run a little (cached contact
+  points and friction anchors are rebuilt), so a run that saves midway is not bit-identical to one
+  that does not.
+* ``rayTestBatch`` returns one result fewer than asked for a batch of exactly its maximum size,
+  and refuses larger ones: rays go in chunks one smaller.
+* Only the TinyRenderer works without a GPU (EGL renders blank images); shadows are off. It
+  samples pixels half a pixel off their centres, which the projection matrix compensates.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import weakref
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pybullet as p
+
+from momagen.errors import MomagenError, SpecError, UnknownNameError
+from momagen.geometry import T_inv, make_T, matrix_to_quat
+from momagen.robot import RobotSpec
+from momagen.scene import BodySpec, SceneSpec, Shape
+from momagen.sim_backends.base import (
+    Attachment,
+    BackendConfig,
+    CameraImage,
+    Contact,
+    RayHits,
+    SimBackend,
+    SimState,
+    mass_properties,
+    shapes_volume,
+)
+
+_SCENE_TOKENS = itertools.count(1)
+_FAR_M = 1.0e4  # where _clear_contact_cache parks moving bodies, far from everything
+_TOUCH_TOLERANCE_M = 1e-3  # a contact point at most this far apart counts as touching
+_MAX_SHAPES = 16  # PyBullet shape arrays keep only 16 shapes (and a longer visual array crashes)
+_VISUAL_LINK_MASS_SHARE = 1e-3  # mass share of a link that carries only visual shapes
+_SQUEEZE_SHORT_M = 1e-3  # a finger this far short of its target while touching an object squeezes it
+_GEAR_ERP = 0.8  # share of a finger asymmetry corrected per step (0.2 leaves a cup 8 mm off-centre)
+_GEOM = {"box": p.GEOM_BOX, "cylinder": p.GEOM_CYLINDER, "sphere": p.GEOM_SPHERE}
+
+
+@dataclass(frozen=True)
+class _Body:
+    uid: int
+    spec: BodySpec
+    T_body_com: np.ndarray
+    T_com_body: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Grip:
+    """An assisted-grasp constraint and the exact frames (palm COM frame -> object COM frame) it was made with."""
+
+    obj: str
+    constraint: int
+    frame_pos: tuple[float, float, float]
+    frame_quat: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class _Native:
+    """Exact PyBullet state: (q, qd) of every movable joint, (pos, quat, lin, ang) of every body's
+    centre-of-mass frame, attachments with their constraint frames, in creation order."""
+
+    step_count: int
+    squeezing: frozenset[str]
+    joints: tuple[tuple[float, float], ...]
+    bodies: tuple[tuple[tuple[float, ...], ...], ...]
+    grips: tuple[tuple[str, str, tuple[float, ...], tuple[float, ...]], ...]
+
+
+def _disconnect(client: int) -> None:
+    if p.isConnected(physicsClientId=client):
+        p.disconnect(physicsClientId=client)
+
+
+class PyBulletBackend(SimBackend):
+    """PyBullet DIRECT backend. ``client``, ``robot_uid``, :meth:`body_uid` and :meth:`link_index`
+    are exposed for PyBullet-specific code and tests."""
+
+    name = "pybullet"
+
+    def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
+        super().__init__(robot, config)
+        self.client: int = p.connect(p.DIRECT)
+        self._finalizer = weakref.finalize(self, _disconnect, self.client)
+        self.robot_uid = -1
+        self._scene_token = 0
+        self._bodies: dict[str, _Body] = {}
+        self._uid_names: dict[int, str] = {}
+        self._link_index: dict[str, int] = {}
+        self._link_names: dict[int, str] = {}
+        self._grips: dict[str, _Grip] = {}
+        self._step_count = 0
+        self._prepare_action_map()
+
+    # ---------------------------------------------------------------- lifecycle
+    @property
+    def _connected(self) -> bool:
+        return self._finalizer.alive
+
+    def close(self) -> None:
+        self._finalizer()
+        self._scene = None
+
+    def load_scene(self, scene: SceneSpec) -> None:
+        if not self._connected:
+            raise MomagenError("pybullet backend: load_scene after close()")
+        if self.robot.name in scene.names:
+            raise SpecError("<scene>", f"bodies.{self.robot.name}",
+                            f"a body may not be named like the robot ('{self.robot.name}')")
+        cid, cfg = self.client, self.config
+        p.resetSimulation(physicsClientId=cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=1.0 / cfg.physics_hz, numSubSteps=0,
+                                    numSolverIterations=cfg.solver_iterations, deterministicOverlappingPairs=1,
+                                    contactERP=cfg.contact_erp, physicsClientId=cid)
+        p.setGravity(0.0, 0.0, cfg.gravity, physicsClientId=cid)
+        self._grips = {}
+        self._load_robot()
+        self._bodies = {b.name: self._build_body(b) for b in scene.bodies}
+        self._uid_names = {b.uid: name for name, b in self._bodies.items()}
+        self._uid_names[self.robot_uid] = self.robot.name
+        self._dynamic_uids = {b.uid for b in self._bodies.values() if not b.spec.is_static}
+        self._scene = scene
+        self._scene_token = next(_SCENE_TOKENS)
+        self._step_count = 0
+        self.set_robot_q(self.robot.keyframe_q(scene.robot_keyframe, scene.robot_base_xyyaw))
+
+    def _load_robot(self) -> None:
+        cid, spec, cfg = self.client, self.robot, self.config
+        flags = p.URDF_USE_INERTIA_FROM_FILE
+        if cfg.self_collision:
+            flags |= p.URDF_USE_SELF_COLLISION | p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+        self.robot_uid = uid = p.loadURDF(str(spec.urdf_path), useFixedBase=True, flags=flags, physicsClientId=cid)
+        self._link_names = {-1: p.getBodyInfo(uid, physicsClientId=cid)[0].decode()}
+        joint_index = {}
+        for i in range(p.getNumJoints(uid, physicsClientId=cid)):
+            info = p.getJointInfo(uid, i, physicsClientId=cid)
+            joint_index[info[1].decode()] = i
+            self._link_names[i] = info[12].decode()
+        self._link_index = {name: i for i, name in self._link_names.items()}
+        self._movable = [i for n, i in joint_index.items() if n in spec.joints]
+        for a, b in spec.collision_ignore:
+            p.setCollisionFilterPair(uid, uid, self._link_index[a], self._link_index[b], 0, physicsClientId=cid)
+        names = spec.joint_names
+        fingers = {j for arm in spec.arms.values() for j in arm.gripper_joints}
+        self._jidx = [joint_index[j] for j in names]
+        self._forces = [spec.gripper.max_force if j in fingers else spec.joints[j].effort for j in names]
+        self._kp = [cfg.joint_gain_per_s / cfg.physics_hz] * len(names)
+        self._fingers = {side: ([joint_index[j] for j in arm.gripper_joints],
+                                [names.index(j) for j in arm.gripper_joints]) for side, arm in spec.arms.items()}
+        for i, j in zip(self._jidx, names):  # the clamp persists through later array calls
+            p.setJointMotorControl2(uid, i, p.POSITION_CONTROL, targetPosition=0.0, force=0.0,
+                                    maxVelocity=spec.joints[j].velocity, physicsClientId=cid)
+        for arm in spec.arms.values():
+            if len(arm.gripper_joints) == 2:  # a parallel gripper: the fingers mirror each other
+                a, b = (joint_index[j] for j in arm.gripper_joints)
+                gear = p.createConstraint(uid, a, uid, b, p.JOINT_GEAR, [0.0, 1.0, 0.0], [0.0, 0.0, 0.0],
+                                          [0.0, 0.0, 0.0], physicsClientId=cid)
+                p.changeConstraint(gear, gearRatio=-1.0, erp=_GEAR_ERP, maxForce=spec.gripper.max_force,
+                                   physicsClientId=cid)
+        free = [i for n, i in joint_index.items() if n in spec.joints and n not in spec.joint_names]
+        if free:  # movable joints outside every group are left passive
+            p.setJointMotorControlArray(uid, free, p.VELOCITY_CONTROL, forces=[0.0] * len(free), physicsClientId=cid)
+        for arm in spec.arms.values():
+            for link in arm.finger_links:
+                p.changeDynamics(uid, self._link_index[link], lateralFriction=cfg.finger_friction,
+                                 spinningFriction=cfg.finger_spinning_friction, frictionAnchor=1, physicsClientId=cid)
+
+    def _build_body(self, body: BodySpec) -> _Body:
+        """One multibody per BodySpec; shapes beyond the 16 of a shape array go on fixed links.
+
+        Dynamic bodies use reduced coordinates even when rigid: maximal-coordinate ones step
+        faster, but a restored state does not repeat exactly with them. Static bodies, which have
+        no dynamic state, use the cheaper maximal coordinates."""
+        cid, cfg = self.client, self.config
+        colliding = [s for s in body.shapes if s.collide]
+        col_chunks = [colliding[i:i + _MAX_SHAPES] for i in range(0, len(colliding), _MAX_SHAPES)]
+        vis_chunks = [body.shapes[i:i + _MAX_SHAPES] for i in range(0, len(body.shapes), _MAX_SHAPES)]
+        parts = [(col_chunks[k] if k < len(col_chunks) else [], vis_chunks[k] if k < len(vis_chunks) else [])
+                 for k in range(max(len(col_chunks), len(vis_chunks), 1))]
+        total_v = shapes_volume(colliding or body.shapes)
+        masses = []
+        for col, vis in parts:
+            share = shapes_volume(col) / total_v if col else _VISUAL_LINK_MASS_SHARE
+            masses.append(mass_properties(replace(body, shapes=tuple(col or vis), mass=body.mass * share)))
+        col_ids = [self._shape_array(col, "collision") if col else -1 for col, _ in parts]
+        vis_ids = [self._shape_array(vis, "visual") if vis else -1 for _, vis in parts]
+        T = np.asarray(body.T_world_body, dtype=float)
+        links = masses[1:]
+        uid = p.createMultiBody(
+            baseMass=masses[0].mass, baseCollisionShapeIndex=col_ids[0], baseVisualShapeIndex=vis_ids[0],
+            basePosition=T[:3, 3].tolist(), baseOrientation=matrix_to_quat(T[:3, :3]).tolist(),
+            baseInertialFramePosition=masses[0].T_body_com[:3, 3].tolist(),
+            baseInertialFrameOrientation=matrix_to_quat(masses[0].T_body_com[:3, :3]).tolist(),
+            linkMasses=[m.mass for m in links], linkCollisionShapeIndices=col_ids[1:],
+            linkVisualShapeIndices=vis_ids[1:],
+            linkPositions=[[0.0, 0.0, 0.0]] * len(links), linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * len(links),
+            linkInertialFramePositions=[m.T_body_com[:3, 3].tolist() for m in links],
+            linkInertialFrameOrientations=[matrix_to_quat(m.T_body_com[:3, :3]).tolist() for m in links],
+            linkParentIndices=[0] * len(links), linkJointTypes=[p.JOINT_FIXED] * len(links),
+            linkJointAxis=[[0.0, 0.0, 1.0]] * len(links), useMaximalCoordinates=not links and body.is_static,
+            physicsClientId=cid)
+        for link, mp in zip(range(-1, len(links)), masses):
+            dynamics = dict(lateralFriction=body.friction, restitution=0.0)
+            if body.is_static:
+                dynamics.update(rollingFriction=cfg.rolling_friction, spinningFriction=cfg.spinning_friction)
+            else:
+                dynamics.update(mass=mp.mass, localInertiaDiagonal=mp.inertia_diag.tolist())
+            p.changeDynamics(uid, link, physicsClientId=cid, **dynamics)
+        T_body_com = make_T(masses[0].T_body_com[:3, 3], matrix_to_quat(masses[0].T_body_com[:3, :3]))
+        return _Body(uid, body, T_body_com, T_inv(T_body_com))
+
+    def _shape_array(self, shapes: list[Shape], prefix: str) -> int:
+        """A PyBullet collision or visual shape array (at most 16 shapes) in the body frame."""
+        args = dict(shapeTypes=[_GEOM[s.kind] for s in shapes],
+                    radii=[s.size[0] if s.kind != "box" else 0.0 for s in shapes],
+                    halfExtents=[[v / 2 for v in s.size] if s.kind == "box" else [0.0, 0.0, 0.0] for s in shapes],
+                    lengths=[s.size[1] if s.kind == "cylinder" else 0.0 for s in shapes],
+                    physicsClientId=self.client)
+        args[f"{prefix}FramePositions"] = [s.T_body_shape[:3, 3].tolist() for s in shapes]
+        args[f"{prefix}FrameOrientations"] = [matrix_to_quat(s.T_body_shape[:3, :3]).tolist() for s in shapes]
+        if prefix == "collision":
+            return p.createCollisionShapeArray(**args)
+        return p.createVisualShapeArray(rgbaColors=[list(s.rgba) for s in shapes], **args)
+
+    # ---------------------------------------------------------------- stepping
+    def _prepare_action_map(self) -> None:
+        """Index maps from the action vector to the joint-target vector, built once."""
+        spec, names = self.robot, self.robot.joint_names
+        self._joint_slots: list[tuple[slice, np.ndarray]] = []
+        self._gripper_slots: list[tuple[int, str, np.ndarray]] = []
+        slices = spec.action_slices()
+        for group, _ in spec.action_layout:
+            idx = spec.group_indices(group)
+            if group.endswith("gripper"):
+                side = next(s for s, a in spec.arms.items() if a.gripper_joints == spec.joint_groups[group])
+                self._gripper_slots.append((slices[group].start, side, idx))
+            else:
+                self._joint_slots.append((slices[group], idx))
+        self._lower, self._upper = spec.limits()
+        self._wrap = np.array([spec.joints[j].kind in ("revolute", "continuous") and j in spec.joint_groups["base"]
+                               for j in names])
+        self._targets = np.zeros(len(names))
+        self._gripper_cmd = {side: -1.0 for side in spec.arms}
+        self._squeezing: set[str] = set()
+        g = spec.gripper
+        self._squeeze_sign = 1.0 if g.closed >= g.open else -1.0
+
+    @property
+    def time_s(self) -> float:
+        return self._step_count * self.control_dt
+
+    def step(self, action: np.ndarray) -> None:
+        a = self.check_action(action)
+        self.scene  # noqa: B018 - raises if no scene is loaded
+        targets = self._targets.copy()
+        for sl, idx in self._joint_slots:
+            targets[idx] = a[sl]
+        # A base yaw target is a heading: take the equivalent closest to the previous target.
+        prev = self._targets[self._wrap]
+        targets[self._wrap] = prev + (targets[self._wrap] - prev + math.pi) % (2 * math.pi) - math.pi
+        np.clip(targets, self._lower, self._upper, out=targets)
+        for i, side, idx in self._gripper_slots:
+            self._gripper_cmd[side] = min(1.0, max(-1.0, float(a[i])))
+            targets[idx] = self.finger_target(a[i])
+        self._targets = targets
+        if self.config.grasp_mode == "assisted":
+            for side in [s for s in self._grips if self._gripper_cmd[s] <= 0.0]:
+                self._release(side)
+        self._send_targets()
+        cid, uid = self.client, self.robot_uid
+        squeeze = [i for side in self._squeezing for i in self._fingers[side][0]]
+        squeeze_force = [self._squeeze_sign * self.robot.gripper.max_force] * len(squeeze)
+        for _ in range(self.config.substeps):
+            if squeeze:  # a joint torque lasts one physics step
+                p.setJointMotorControlArray(uid, squeeze, p.TORQUE_CONTROL, forces=squeeze_force, physicsClientId=cid)
+            p.stepSimulation(physicsClientId=cid)
+        self._step_count += 1
+        self._update_squeeze()
+        if self.config.grasp_mode == "assisted":
+            for side, cmd in self._gripper_cmd.items():
+                if cmd > 0.0 and side not in self._grips:
+                    obj = self._touched_by_all_fingers(side)
+                    if obj is not None and obj not in {g.obj for g in self._grips.values()}:
+                        self._attach(side, obj)
+
+    def _send_targets(self) -> None:
+        forces = self._forces
+        if self._squeezing:  # a squeezing finger's position motor is off; the squeeze torque acts alone
+            forces = list(forces)
+            for side in self._squeezing:
+                for i in self._fingers[side][1]:
+                    forces[i] = 0.0
+        p.setJointMotorControlArray(self.robot_uid, self._jidx, p.POSITION_CONTROL,
+                                    targetPositions=self._targets.tolist(), forces=forces,
+                                    positionGains=self._kp, physicsClientId=self.client)
+
+    def _update_squeeze(self) -> None:
+        """Switch each gripper between position control and squeezing.
+
+        A gripper squeezes (its fingers pushed with ``max_force`` by a joint torque, their motors
+        off) while every finger touches the same dynamic body short of its target. A position
+        motor pressing on an object only reaches what the iterative solver converges to in its
+        iterations (about 4 N here); an applied torque is balanced by the contact exactly.
+        """
+        before = set(self._squeezing)
+        q = self.joint_positions()
+        now = set()
+        for side, (_, pos) in self._fingers.items():
+            short = np.all(self._squeeze_sign * (self._targets[pos] - q[pos]) > _SQUEEZE_SHORT_M)
+            if short and self._gripper_cmd[side] > -1.0 and self._touched_by_all_fingers(side) is not None:
+                now.add(side)
+        self._squeezing = now
+        if now != before:
+            self._send_targets()
+
+    # ---------------------------------------------------------------- grasping
+    def _touched_by_all_fingers(self, side: str) -> str | None:
+        """The dynamic body every finger link of ``side`` touches (largest total normal force wins)."""
+        common: dict[int, float] | None = None
+        for link in self.arm(side).finger_links:
+            li, touching = self._link_index[link], {}
+            for c in p.getContactPoints(bodyA=self.robot_uid, linkIndexA=li, physicsClientId=self.client):
+                other = c[2] if (c[1] == self.robot_uid and c[3] == li) else c[1]
+                if other in self._dynamic_uids and c[8] <= _TOUCH_TOLERANCE_M:
+                    touching[other] = touching.get(other, 0.0) + c[9]
+            common = touching if common is None else {u: f + common[u] for u, f in touching.items() if u in common}
+            if not common:
+                return None
+        return self._uid_names[max(common, key=common.__getitem__)] if common else None
+
+    def _attach(self, side: str, obj: str, frame: tuple[tuple, tuple] | None = None) -> None:
+        cid, palm = self.client, self._link_index[self.arm(side).palm_link]
+        body = self._bodies[obj]
+        if frame is None:
+            com_pos, com_quat = p.getLinkState(self.robot_uid, palm, computeForwardKinematics=1,
+                                               physicsClientId=cid)[:2]
+            obj_pos, obj_quat = p.getBasePositionAndOrientation(body.uid, physicsClientId=cid)
+            inv_pos, inv_quat = p.invertTransform(com_pos, com_quat)
+            frame = p.multiplyTransforms(inv_pos, inv_quat, obj_pos, obj_quat)
+        constraint = p.createConstraint(self.robot_uid, palm, body.uid, -1, p.JOINT_FIXED, [0.0, 0.0, 0.0],
+                                        parentFramePosition=frame[0], childFramePosition=[0.0, 0.0, 0.0],
+                                        parentFrameOrientation=frame[1], childFrameOrientation=[0.0, 0.0, 0.0, 1.0],
+                                        physicsClientId=cid)
+        p.changeConstraint(constraint, maxForce=self.config.assisted_max_force, physicsClientId=cid)
+        self._grips[side] = _Grip(obj, constraint, tuple(frame[0]), tuple(frame[1]))
+
+    def _release(self, side: str) -> None:
+        grip = self._grips.pop(side)
+        p.removeConstraint(grip.constraint, physicsClientId=self.client)
+
+    def held_object(self, side: str) -> str | None:
+        self.arm(side)
+        if self.config.grasp_mode == "assisted":
+            grip = self._grips.get(side)
+            return grip.obj if grip else None
+        return self._touched_by_all_fingers(side)
+
+    # ---------------------------------------------------------------- state reads
+    def link_index(self, link: str) -> int:
+        """PyBullet link index of a URDF link of the robot (-1 for the root link)."""
+        if link not in self._link_index:
+            raise UnknownNameError("link", link, self._link_index)
+        return self._link_index[link]
+
+    def _body(self, name: str) -> _Body:
+        if name not in self._bodies:
+            raise UnknownNameError("body", name, self._bodies)
+        return self._bodies[name]
+
+    def body_uid(self, name: str) -> int:
+        """PyBullet body unique id of a scene body."""
+        return self._body(name).uid
+
+    def object_id(self, name: str) -> int:
+        return self._body(name).uid
+
+    @property
+    def robot_id(self) -> int:
+        return self.robot_uid
+
+    def _joint_states(self) -> list:
+        self.scene  # noqa: B018 - raises if no scene is loaded
+        return p.getJointStates(self.robot_uid, self._jidx, physicsClientId=self.client)
+
+    def joint_positions(self) -> np.ndarray:
+        return np.array([s[0] for s in self._joint_states()])
+
+    def joint_velocities(self) -> np.ndarray:
+        return np.array([s[1] for s in self._joint_states()])
+
+    def link_pose(self, link: str) -> np.ndarray:
+        index = self.link_index(link)
+        cid, uid = self.client, self.robot_uid
+        if index >= 0:
+            state = p.getLinkState(uid, index, computeForwardKinematics=1, physicsClientId=cid)
+            return make_T(state[4], state[5])
+        pos, quat = p.getBasePositionAndOrientation(uid, physicsClientId=cid)
+        local = p.getDynamicsInfo(uid, -1, physicsClientId=cid)[3:5]
+        return make_T(pos, quat) @ T_inv(make_T(local[0], local[1]))
+
+    def object_pose(self, name: str) -> np.ndarray:
+        body = self._body(name)
+        pos, quat = p.getBasePositionAndOrientation(body.uid, physicsClientId=self.client)
+        return make_T(pos, quat) @ body.T_com_body
+
+    def contacts(self, body_a: str | None = None, body_b: str | None = None) -> list[Contact]:
+        ua, ub = (None if n is None else self._uid(n) for n in (body_a, body_b))
+        query = {k: v for k, v in (("bodyA", ua), ("bodyB", ub)) if v is not None}
+        if ua is None and ub is not None:
+            query = {"bodyA": ub}
+        out = []
+        for c in p.getContactPoints(physicsClientId=self.client, **query):
+            a, b, la, lb, pa, pb, n = c[1], c[2], c[3], c[4], c[5], c[6], np.array(c[7])
+            if (ua is not None and a != ua) or (ua is None and ub is not None and b != ub):
+                a, b, la, lb, pa, pb, n = b, a, lb, la, pb, pa, -n
+            if ub is not None and b != ub:
+                continue
+            out.append(Contact(self._uid_names[a], self._link_name(a, la), self._uid_names[b], self._link_name(b, lb),
+                               np.array(pa), n, float(c[8]), float(c[9])))
+        return out
+
+    def _uid(self, name: str) -> int:
+        return self.robot_uid if name == self.robot.name else self._body(name).uid
+
+    def _link_name(self, uid: int, link: int) -> str:
+        return self._link_names[link] if uid == self.robot_uid else self._uid_names[uid]
+
+    # ---------------------------------------------------------------- writes
+    def set_robot_q(self, q: np.ndarray) -> None:
+        q = self.check_q(q)
+        self.scene  # noqa: B018 - raises if no scene is loaded
+        cid, uid = self.client, self.robot_uid
+        carried = {side: (g, T_inv(self.link_pose(self.arm(side).palm_link)) @ self.object_pose(g.obj))
+                   for side, g in self._grips.items()}
+        for i, value in zip(self._jidx, q.tolist()):
+            p.resetJointState(uid, i, value, 0.0, physicsClientId=cid)
+        self._targets = q.copy()
+        self._squeezing = set()
+        for _, side, idx in self._gripper_slots:
+            self._gripper_cmd[side] = self.finger_command(float(np.mean(q[idx])))
+        self._send_targets()
+        for side, (grip, T_palm_obj) in carried.items():
+            self._reset_body(self._bodies[grip.obj], self.link_pose(self.arm(side).palm_link) @ T_palm_obj)
+
+    def _reset_body(self, body: _Body, T_world_body: np.ndarray) -> None:
+        T_world_com = T_world_body @ body.T_body_com
+        p.resetBasePositionAndOrientation(body.uid, T_world_com[:3, 3].tolist(),
+                                          matrix_to_quat(T_world_com[:3, :3]).tolist(), physicsClientId=self.client)
+        p.resetBaseVelocity(body.uid, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=self.client)
+
+    def set_object_pose(self, name: str, T_world_body: np.ndarray) -> None:
+        body = self._body(name)
+        T = np.asarray(T_world_body, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise MomagenError(f"set_object_pose('{name}'): expected a finite 4x4 transform, got shape {T.shape}")
+        for side in [s for s, g in self._grips.items() if g.obj == name]:
+            self._release(side)
+        self._reset_body(body, T)
+
+    # ---------------------------------------------------------------- state
+    def save_state(self) -> SimState:
+        self.scene  # noqa: B018 - raises if no scene is loaded
+        cid, uid = self.client, self.robot_uid
+        joints = tuple((s[0], s[1]) for s in p.getJointStates(uid, self._movable, physicsClientId=cid))
+        bodies = tuple(p.getBasePositionAndOrientation(b.uid, physicsClientId=cid)
+                       + p.getBaseVelocity(b.uid, physicsClientId=cid) for b in self._bodies.values())
+        native = _Native(self._step_count, frozenset(self._squeezing), joints, bodies,
+                         tuple((side, g.obj, g.frame_pos, g.frame_quat) for side, g in self._grips.items()))
+        state = SimState(
+            backend=self.name, scene_token=self._scene_token, time_s=self.time_s, q=self.joint_positions(),
+            qd=self.joint_velocities(),
+            object_poses={name: self.object_pose(name) for name in self._bodies},
+            joint_targets=self._targets.copy(), gripper_cmd=tuple(self._gripper_cmd[s] for s in self.robot.arms),
+            attachments=tuple(Attachment(side, g.obj, T_inv(self.link_pose(self.arm(side).palm_link))
+                                         @ self.object_pose(g.obj)) for side, g in self._grips.items()),
+            native=native)
+        # Continue from the restored state, so that going on now and restoring later start alike.
+        self.restore_state(state)
+        return state
+
+    def restore_state(self, state: SimState) -> None:
+        if state.backend != self.name or state.scene_token != self._scene_token or not isinstance(
+                state.native, _Native):
+            raise MomagenError("restore_state: this state was saved by another backend or before the last load_scene")
+        native: _Native = state.native
+        cid, uid = self.client, self.robot_uid
+        for side in list(self._grips):
+            self._release(side)
+        for i, (q, qd) in zip(self._movable, native.joints):
+            p.resetJointState(uid, i, q, qd, physicsClientId=cid)
+        for body, (pos, quat, lin, ang) in zip(self._bodies.values(), native.bodies):
+            p.resetBasePositionAndOrientation(body.uid, pos, quat, physicsClientId=cid)
+            p.resetBaseVelocity(body.uid, lin, ang, physicsClientId=cid)
+        for side, obj, pos, quat in native.grips:
+            self._attach(side, obj, (pos, quat))
+        self._targets = state.joint_targets.copy()
+        self._gripper_cmd = dict(zip(self.robot.arms, state.gripper_cmd))
+        self._step_count = native.step_count
+        self._squeezing = set(native.squeezing)
+        self._send_targets()
+        self._clear_contact_cache()
+
+    def _clear_contact_cache(self) -> None:
+        """Drop Bullet's contact caches (cached points, friction anchors) without changing any state.
+
+        Bullet keeps contact points across steps, so the next step depends on more than body
+        states, and PyBullet's own restoreState matches a compound body's several contact
+        manifolds with one saved manifold. Saving and restoring both start from empty caches
+        instead: every moving body is sent far away for one collision pass and put back, and a
+        second pass finds the current contacts afresh (their normal forces read 0 until a step).
+        """
+        cid = self.client
+        movers = [self.robot_uid] + sorted(self._dynamic_uids)
+        poses = [p.getBasePositionAndOrientation(u, physicsClientId=cid) for u in movers]
+        speeds = [p.getBaseVelocity(u, physicsClientId=cid) for u in movers]
+        for k, u in enumerate(movers):
+            p.resetBasePositionAndOrientation(u, (_FAR_M + 50.0 * k, _FAR_M, _FAR_M), poses[k][1], physicsClientId=cid)
+        p.performCollisionDetection(physicsClientId=cid)
+        for u, (pos, quat), (lin, ang) in zip(movers, poses, speeds):
+            p.resetBasePositionAndOrientation(u, pos, quat, physicsClientId=cid)
+            p.resetBaseVelocity(u, lin, ang, physicsClientId=cid)
+        p.performCollisionDetection(physicsClientId=cid)  # fresh contact points for contacts()/held_object()
+
+    # ---------------------------------------------------------------- sensing
+    def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
+                    near: float = 0.05, far: float = 10.0) -> CameraImage:
+        T = np.asarray(T_world_camera, dtype=float)
+        if T.shape != (4, 4):
+            raise MomagenError(f"render_view: T_world_camera must be 4x4, got shape {T.shape}")
+        if not (isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0):
+            raise MomagenError(f"render_view: width and height must be positive integers, got {width}x{height}")
+        eye, forward, up = T[:3, 3], T[:3, 0], T[:3, 2]
+        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), up.tolist(), physicsClientId=self.client)
+        proj = list(p.computeProjectionMatrixFOV(fov_y_deg, width / height, near, far, physicsClientId=self.client))
+        # The TinyRenderer samples pixel (row r, column c) at (u, v) = (c, r + 1) of the pinhole
+        # convention; shifting the image half a pixel in NDC puts the samples on pixel centres,
+        # so that K below is exact (measured against ray casts to < 0.1 mm).
+        proj[8] += 1.0 / width
+        proj[9] += 1.0 / height
+        _, _, rgba, zbuf, seg = p.getCameraImage(width, height, view, proj, shadow=0, renderer=p.ER_TINY_RENDERER,
+                                                 physicsClientId=self.client)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3].copy()
+        z = np.asarray(zbuf, dtype=np.float64).reshape(height, width)
+        depth = (far * near / (far - (far - near) * z)).astype(np.float32)
+        fy = 0.5 * height / math.tan(math.radians(fov_y_deg) / 2.0)
+        K = np.array([[fy, 0.0, width / 2.0], [0.0, fy, height / 2.0], [0.0, 0.0, 1.0]])
+        return CameraImage(rgb, depth, np.asarray(seg, dtype=np.int32).reshape(height, width), K, T.copy())
+
+    def ray_cast(self, origins: np.ndarray, ends: np.ndarray) -> RayHits:
+        o, e = np.asarray(origins, dtype=float), np.asarray(ends, dtype=float)
+        if o.ndim != 2 or o.shape[1] != 3 or o.shape != e.shape:
+            raise MomagenError(f"ray_cast: origins and ends must both be (N, 3), got {o.shape} and {e.shape}")
+        # rayTestBatch silently drops the last ray of a batch of exactly MAX_RAY_INTERSECTION_BATCH_SIZE.
+        batch, results = p.MAX_RAY_INTERSECTION_BATCH_SIZE - 1, []
+        for start in range(0, len(o), batch):
+            results += p.rayTestBatch(o[start:start + batch].tolist(), e[start:start + batch].tolist(),
+                                      physicsClientId=self.client)
+        if not results:
+            return RayHits(np.zeros(0, bool), np.zeros(0, int), np.zeros(0), e.copy(), np.zeros_like(e))
+        ids, _, fractions, positions, normals = zip(*results)
+        body = np.array(ids, dtype=int)
+        hit = body >= 0
+        fraction = np.where(hit, np.array(fractions, dtype=float), 1.0)
+        position = np.where(hit[:, None], np.array(positions, dtype=float), e)
+        normal = np.where(hit[:, None], np.array(normals, dtype=float), 0.0)
+        return RayHits(hit, body, fraction, position, normal)
+

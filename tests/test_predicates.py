@@ -1,0 +1,264 @@
+"""Success predicates: validation of every field, and evaluation on the PyBullet backend."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from momagen import predicates
+from momagen.assets import body_surfaces
+from momagen.dust import TOUCH_DISTANCE_M, Dust, bristle_shape, distance_to_box, floor_height_m, sunflower_disc
+from momagen.errors import SpecError
+from momagen.geometry import T_from_xyz_rpy
+from momagen.predicates import (
+    Param,
+    SuccessChecker,
+    available_predicates,
+    checker_from_spec,
+    make_checker,
+    register_predicate,
+    validate_success,
+)
+from momagen.robot import load_robot
+from momagen.scene import SceneSpec, scene_from_dict
+from momagen.sim_backends import BackendConfig, make_backend
+from momagen.task import available_tasks, load_task
+
+PATH = Path("task.yaml")
+
+
+def _scene() -> SceneSpec:
+    on_table = 0.75
+    return scene_from_dict({
+        "robot": {"base": [-1.0, -1.5, 0.0]},
+        "bodies": [
+            {"name": "floor", "kind": "floor", "pose": [0, 0, 0, 0], "params": {"size": [8.0, 8.0]}},
+            {"name": "table", "kind": "table", "pose": [1.0, 0.0, 0.0, 0.0], "params": {"size": [1.6, 1.0]}},
+            {"name": "sink", "kind": "sink", "pose": [0.0, 2.0, 0.0, 0.0]},
+            {"name": "shelf", "kind": "shelf", "pose": [-2.0, 2.0, 0.0, 0.0]},
+            {"name": "cup", "kind": "cup", "pose": [0.5, 0.3, on_table, 0.0]},
+            {"name": "teacup", "kind": "teacup", "pose": [0.5, -0.3, on_table, 0.0]},
+            {"name": "frying_pan", "kind": "frying_pan", "pose": [1.0, 0.2, on_table, 0.0]},
+            {"name": "brush", "kind": "brush", "pose": [1.0, -0.3, on_table, 0.0]},
+            {"name": "plate_a", "kind": "plate", "pose": [1.55, 0.25, on_table, 0.0]},
+            {"name": "plate_b", "kind": "plate", "pose": [1.55, -0.25, on_table, 0.0]},
+            {"name": "plate_c", "kind": "plate", "pose": [0.5, 0.0, on_table, 0.0]},
+        ]})
+
+
+SCENE = _scene()
+
+
+@pytest.fixture(scope="module")
+def backend():
+    sim = make_backend("pybullet", load_robot("r1"), BackendConfig())
+    sim.load_scene(SCENE)
+    yield sim
+    sim.close()
+
+
+def _settle(sim, steps: int = 30) -> None:
+    hold = sim.robot.action_from_q(sim.joint_positions())
+    for _ in range(steps):
+        sim.step(hold)
+
+
+def _surface_pose(sim, ref: str) -> np.ndarray:
+    body, surf = ref.split("/")
+    return sim.object_pose(body) @ body_surfaces(sim.scene.body(body))[surf].T_body_surface
+
+
+# ------------------------------------------------------------------ validation
+
+def test_registry_lists_the_four_predicates():
+    assert {"lifted", "inside", "stacked", "dust_removed"} <= set(available_predicates())
+
+
+def test_validate_fills_defaults_and_converts_types():
+    spec = validate_success({"predicate": "stacked", "objects": ["plate_c", "plate_b", "plate_a"]}, SCENE, PATH)
+    assert spec == {"predicate": "stacked", "objects": ["plate_c", "plate_b", "plate_a"], "xy_tol_m": 0.05,
+                    "min_dz_m": 0.005, "max_dz_m": 0.06}
+    lifted = validate_success({"predicate": "lifted", "object": "cup", "height_m": 1}, SCENE, PATH)
+    assert isinstance(lifted["height_m"], float)
+
+
+@pytest.mark.parametrize("raw, field, words", [
+    ({"predicate": "hovering", "object": "cup"}, "success.predicate", ["dust_removed", "inside", "lifted", "stacked"]),
+    ("lifted", "success", ["predicate"]),
+    ({"predicate": "lifted", "object": "cup"}, "success.height_m", ["required"]),
+    ({"predicate": "lifted", "object": "cup", "height_m": 0.1, "speed": 2}, "success.speed", ["object", "height_m"]),
+    ({"predicate": "lifted", "object": "mug", "height_m": 0.1}, "success.object", ["cup", "table"]),
+    ({"predicate": "lifted", "object": "table", "height_m": 0.1}, "success.object", ["static"]),
+    ({"predicate": "lifted", "object": "cup", "height_m": "high"}, "success.height_m", ["number"]),
+    ({"predicate": "lifted", "object": "cup", "height_m": -0.1}, "success.height_m", ["outside"]),
+    ({"predicate": "inside", "object": "teacup", "container": "sink", "depth_m": 0.2}, "success.container",
+     ["body/surface"]),
+    ({"predicate": "inside", "object": "teacup", "container": "sink/drain", "depth_m": 0.2}, "success.container",
+     ["basin"]),
+    ({"predicate": "stacked", "objects": ["plate_a"]}, "success.objects", ["two"]),
+    ({"predicate": "stacked", "objects": ["plate_a", "plate_a"]}, "success.objects", ["distinct"]),
+    ({"predicate": "stacked", "objects": ["plate_a", "saucer"]}, "success.objects[1]", ["plate_b"]),
+    ({"predicate": "dust_removed", "object": "frying_pan", "tool": "brush", "count": 4.5, "radius_m": 0.05,
+      "fraction": 0.5}, "success.count", ["integer"]),
+    ({"predicate": "dust_removed", "object": "frying_pan", "tool": "brush", "count": 8, "radius_m": 0.05,
+      "fraction": 1.5}, "success.fraction", ["outside"]),
+    ({"predicate": "dust_removed", "object": "frying_pan", "tool": "brush", "count": 8, "radius_m": 0.5,
+      "fraction": 0.5}, "success.radius_m", ["radius"]),
+    ({"predicate": "dust_removed", "object": "frying_pan", "tool": "frying_pan", "count": 8, "radius_m": 0.05,
+      "fraction": 0.5}, "success.tool", ["another"]),
+])
+def test_validation_errors_name_the_field_and_the_choices(raw, field, words):
+    with pytest.raises(SpecError) as err:
+        validate_success(raw, SCENE, PATH)
+    assert err.value.field == field
+    for w in words:
+        assert w in str(err.value)
+
+
+@pytest.mark.parametrize("name", available_tasks())
+def test_every_shipped_task_has_a_valid_success(name):
+    task = load_task(name)
+    checker = make_checker(task)
+    assert checker.name == task.success["predicate"]
+    assert set(checker.objects) <= set(task.scene.names)
+
+
+def test_a_new_predicate_is_data_driven(monkeypatch):
+    monkeypatch.setattr(predicates, "PREDICATES", dict(predicates.PREDICATES))
+
+    @register_predicate("upright")
+    class Upright(SuccessChecker):
+        params = {"object": Param("body", "object that must stay upright"),
+                  "tilt_deg": Param("number", "largest tilt", 10.0, low=0.0, high=90.0)}
+
+        def evaluate(self, backend):
+            z = backend.object_pose(self.spec["object"])[2, 2]
+            return bool(z >= math.cos(math.radians(self.spec["tilt_deg"]))), f"z axis {z:.2f}"
+
+    assert validate_success({"predicate": "upright", "object": "cup"}, SCENE, PATH)["tilt_deg"] == 10.0
+    with pytest.raises(SpecError, match="lifted"):
+        validate_success({"predicate": "lifted", "object": "cup", "height_m": 0.1, "tilt_deg": 3}, SCENE, PATH)
+    with pytest.raises(ValueError, match="already registered"):
+        register_predicate("lifted")(Upright)
+
+
+# ------------------------------------------------------------------ dust geometry
+
+def test_sunflower_disc_covers_the_disc_evenly():
+    pts = sunflower_disc(64, 0.09)
+    r = np.linalg.norm(pts, axis=1)
+    assert pts.shape == (64, 2) and r.max() <= 0.09 and r.min() > 0
+    gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2) + np.eye(64)
+    assert gaps.min() > 0.5 * 0.09 * math.sqrt(math.pi / 64)  # no two markers clump
+    assert np.array_equal(sunflower_disc(64, 0.09), pts)  # depends only on count and radius
+    # Each quadrant holds about a quarter of the markers.
+    quadrant = (pts[:, 0] > 0).astype(int) * 2 + (pts[:, 1] > 0)
+    assert np.all(np.abs(np.bincount(quadrant, minlength=4) - 16) <= 3)
+
+
+def test_distance_to_box_matches_the_closest_point():
+    T = T_from_xyz_rpy((1.0, 2.0, 0.5), (0.0, 0.0, math.pi / 2))
+    half = np.array([0.1, 0.05, 0.02])
+    pts = np.array([[1.0, 2.0, 0.5], [1.0, 2.3, 0.5], [1.2, 2.0, 0.5], [1.0, 2.0, 0.6]])
+    assert np.allclose(distance_to_box(pts, T, half), [0.0, 0.2, 0.15, 0.08])
+
+
+def test_pan_floor_and_brush_bristles():
+    pan, brush = SCENE.body("frying_pan"), SCENE.body("brush")
+    assert floor_height_m(pan) == pytest.approx(pan.params["wall"])
+    bristles = bristle_shape(brush)
+    assert bristles.kind == "box" and bristles.T_body_shape[2, 3] == pytest.approx(0.0125)
+
+
+# ------------------------------------------------------------------ evaluation on the backend
+
+def test_lifted_needs_the_rise_and_no_support(backend):
+    raw = {"predicate": "lifted", "object": "cup", "height_m": 0.1}
+    checker = checker_from_spec(validate_success(raw, SCENE, PATH))
+    with backend.state_saver():
+        checker.reset(backend)
+        assert not checker.success() and "rose 0.000 m" in checker.reason()
+        board = _surface_pose(backend, "shelf/board2")
+        backend.set_object_pose("cup", board)
+        _settle(backend)
+        checker.update(backend)
+        assert not checker.success() and "rests on shelf" in checker.reason()
+        T = SCENE.body("cup").T_world_body.copy()
+        T[2, 3] += 0.5
+        backend.set_object_pose("cup", T)
+        _settle(backend, 1)
+        checker.update(backend)
+        assert checker.success(), checker.reason()
+        assert checker.first_success_step == 2
+
+
+def test_inside_the_sink_basin(backend):
+    checker = checker_from_spec(validate_success(
+        {"predicate": "inside", "object": "teacup", "container": "sink/basin", "depth_m": 0.22}, SCENE, PATH))
+    with backend.state_saver():
+        checker.reset(backend)
+        assert not checker.success() and "outside" in checker.reason()
+        T = _surface_pose(backend, "sink/basin") @ T_from_xyz_rpy((0.1, -0.05, 0.01))
+        backend.set_object_pose("teacup", T)
+        _settle(backend)
+        checker.update(backend)
+        assert checker.success(), checker.reason()
+        T[2, 3] += 0.5
+        backend.set_object_pose("teacup", T)
+        checker.update(backend)
+        assert not checker.success() and "height" in checker.reason()
+
+
+def test_stacked_plates(backend):
+    checker = checker_from_spec(validate_success({"predicate": "stacked", "objects": ["plate_c", "plate_b", "plate_a"]},
+                                                 SCENE, PATH))
+    with backend.state_saver():
+        checker.reset(backend)
+        assert not checker.success() and "plate_b" in checker.reason()
+        # Poses only: plate-on-plate contact is not stable in PyBullet yet (cylinder on cylinder), and the
+        # predicate reads nothing but poses.
+        T = backend.object_pose("plate_c")
+        for name in ("plate_b", "plate_a"):
+            T = T @ T_from_xyz_rpy((0.01, 0.0, 0.032))
+            backend.set_object_pose(name, T)
+        checker.update(backend)
+        assert checker.success(), checker.reason()
+        backend.set_object_pose("plate_a", SCENE.body("plate_a").T_world_body)
+        checker.update(backend)
+        assert not checker.success() and "plate_a" in checker.reason()
+
+
+def test_dust_is_removed_by_the_bristles_only(backend):
+    raw = {"predicate": "dust_removed", "object": "frying_pan", "tool": "brush", "count": 16, "radius_m": 0.09,
+           "fraction": 0.8}
+    checker = checker_from_spec(validate_success(raw, SCENE, PATH))
+    with backend.state_saver():
+        checker.reset(backend)
+        state = checker.dust_state
+        assert state is not None and state.count == 16 and state.removed_count == 0
+        dust = Dust(SCENE.body("frying_pan"), SCENE.body("brush"), 16, 0.09)
+        T_pan = backend.object_pose("frying_pan")
+        markers = dust.positions_world(T_pan)
+        assert np.allclose(markers[:, 2], T_pan[2, 3] + SCENE.body("frying_pan").params["wall"])
+        # Bristles 5 cm above the floor, or far away, remove nothing.
+        for lift in (np.array([0.0, 0.0, 0.05]), np.array([0.5, 0.0, 0.0])):
+            backend.set_object_pose("brush", T_from_xyz_rpy(T_pan[:3, 3] - dust.T_tool_bristles[:3, 3] + lift))
+            checker.update(backend)
+            assert checker.dust_state.removed_count == 0
+        wiped = []
+        for p in markers[:12]:
+            T_brush = T_from_xyz_rpy(p - dust.T_tool_bristles[:3, 3] + [0, 0, 0.0125 + TOUCH_DISTANCE_M * 0.5])
+            backend.set_object_pose("brush", T_brush)
+            checker.update(backend)
+            wiped.append(checker.dust_state.removed_count)
+        assert wiped[-1] >= 12 and np.all(np.diff(wiped) >= 0)
+        assert checker.success() == (wiped[-1] >= 13)
+        for p in markers[12:]:
+            backend.set_object_pose("brush", T_from_xyz_rpy(p - dust.T_tool_bristles[:3, 3] + [0, 0, 0.02]))
+            checker.update(backend)
+        assert checker.success() and checker.dust_state.removed_count == 16, checker.reason()
+    checker.reset(backend)
+    assert checker.dust_state.removed_count == 0 and not checker.success()  # a reset brings the dust back

@@ -1,0 +1,321 @@
+"""Tests of the simulator backend layer on the real R1 robot in ``demo_room``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from momagen.errors import MomagenError, SpecError, UnknownNameError
+from momagen.geometry import T_from_xyz_rpy, make_T
+from momagen.kinematics import Kinematics
+from momagen.robot import load_robot
+from momagen.scene import BodySpec, Shape, load_scene
+from momagen.sim_backends import (
+    GRASP_MODES,
+    ActionError,
+    BackendConfig,
+    PyBulletBackend,
+    SimBackend,
+    available_backends,
+    make_backend,
+    mass_properties,
+)
+
+SCENE_PATH = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_robot("r1")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """demo_room with the robot at the origin facing +x: the table and its cup in front."""
+    return replace(load_scene(SCENE_PATH), robot_base_xyyaw=(0.0, 0.0, 0.0), robot_keyframe="canonical")
+
+
+@pytest.fixture(scope="module")
+def kin(spec):
+    return Kinematics(spec)
+
+
+@pytest.fixture
+def sim(spec, scene):
+    with make_backend("pybullet", spec) as backend:
+        backend.load_scene(scene)
+        yield backend
+
+
+def hold(sim: SimBackend, q: np.ndarray, grip: tuple[float, float], steps: int) -> None:
+    for _ in range(steps):
+        sim.step(sim.robot.action_from_q(q, grip))
+
+
+def move(sim: SimBackend, q_from: np.ndarray, q_to: np.ndarray, grip: tuple[float, float], min_s: float = 0.3) -> None:
+    """Joint-space line from ``q_from`` to ``q_to`` at most at 2/3 of the velocity limits."""
+    duration = max(min_s, 1.5 * float(np.max(np.abs(q_to - q_from) / sim.robot.velocity_limits())))
+    n = int(math.ceil(duration / sim.control_dt))
+    for i in range(1, n + 1):
+        sim.step(sim.robot.action_from_q(q_from + (q_to - q_from) * i / n, grip))
+
+
+def side_grasp_plan(sim: SimBackend, kin: Kinematics) -> tuple[float, list[np.ndarray]]:
+    """Joint waypoints of a left-hand side grasp of the cup: above the pre-grasp, pre-grasp, grasp, lifted.
+
+    The demo room's cup has its handle towards the robot; it is turned so that the handle points
+    away and two flat faces of its 10-sided wall face the fingers (choosing grasps is not the
+    backend's job). The base stands 0.25 m in front of the start, out of the table's way.
+    """
+    T_cup = sim.object_pose("cup")
+    turned = T_from_xyz_rpy(T_cup[:3, 3], (0.0, 0.0, math.pi + math.pi / 10))
+    sim.set_object_pose("cup", turned)
+    centre = T_cup[:3, 3] + np.array([0.0, 0.0, 0.05])  # mid height of the 10 cm cup
+    rng = np.random.default_rng(0)
+    q = sim.robot.keyframe_q("untucked", (0.25, 0.0, 0.0))
+    waypoints = []
+    for offset in ([-0.12, 0, 0.12], [-0.12, 0, 0], [0, 0, 0], [0, 0, 0.13]):
+        result = kin.solve_arm_torso("left", T_from_xyz_rpy(centre + np.array(offset)), q, rng)
+        assert result.success, result.reason
+        q = result.q
+        waypoints.append(q)
+    return float(T_cup[2, 3]), waypoints
+
+
+# ---------------------------------------------------------------- registry and configuration
+def test_registry_lists_pybullet_and_rejects_unknown_names(spec):
+    assert "pybullet" in available_backends()
+    with pytest.raises(UnknownNameError, match="pybullet"):
+        make_backend("no_such_sim", spec)
+
+
+def test_config_is_validated_and_merged_strictly():
+    assert BackendConfig().substeps == 2
+    with pytest.raises(SpecError, match="multiple of control_hz"):
+        BackendConfig(physics_hz=100.0)
+    with pytest.raises(SpecError, match="physical, assisted"):
+        BackendConfig(grasp_mode="magic")
+    with pytest.raises(SpecError, match="solver_iterations"):
+        BackendConfig(solver_iterations=0)
+    with pytest.raises(SpecError, match="valid ones are"):
+        BackendConfig.from_dict({"physics_herz": 120})
+    cfg = BackendConfig.from_dict({"physics_hz": 120.0, "grasp_mode": "assisted"})
+    assert BackendConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_mass_properties_of_an_offset_box():
+    body = BodySpec("b", "box", (Shape("box", (0.2, 0.4, 0.6), T_from_xyz_rpy((0.1, 0.0, 0.3))),), np.eye(4), mass=2.0)
+    mp = mass_properties(body)
+    assert np.allclose(mp.T_body_com[:3, 3], (0.1, 0.0, 0.3))
+    expected = 2.0 / 12.0 * np.array([0.4**2 + 0.6**2, 0.2**2 + 0.6**2, 0.2**2 + 0.4**2])
+    assert np.allclose(mp.T_body_com[:3, :3], np.eye(3)) and np.allclose(mp.inertia_diag, expected)
+
+
+# ---------------------------------------------------------------- state reads and writes
+def test_step_validates_the_action(sim):
+    with pytest.raises(ActionError, match=r"shape \(21,\)"):
+        sim.step(np.zeros(20))
+    bad = sim.robot.action_from_q(sim.joint_positions())
+    bad[4] = np.nan
+    with pytest.raises(ActionError, match="non-finite"):
+        sim.step(bad)
+
+
+def test_scene_loads_in_keyframe_and_link_poses_match_kinematics(sim, spec, scene, kin):
+    q = sim.joint_positions()
+    assert np.allclose(q, spec.keyframe_q(scene.robot_keyframe, scene.robot_base_xyyaw), atol=1e-9)
+    assert sim.gripper_width("left") == pytest.approx(2 * spec.gripper.open)
+    for frame in (spec.arms["left"].eef_frame, spec.cameras["eyes"].frame, spec.base_link, spec.links[0]):
+        assert np.allclose(sim.link_pose(frame), kin.fk(q, frame), atol=1e-6), frame
+    hold(sim, q, (-1, -1), 30)
+    assert np.allclose(sim.joint_positions(), q, atol=2e-3)
+    assert sim.held_object("left") is None and sim.time_s == pytest.approx(1.0)
+
+
+def test_object_pose_round_trips_the_body_frame(sim, scene):
+    for body in scene.bodies:
+        assert np.allclose(sim.object_pose(body.name), body.T_world_body, atol=1e-9), body.name
+    T = T_from_xyz_rpy((0.9, -0.1, 0.9), (0.3, -0.2, 1.0))
+    sim.set_object_pose("cup", T)
+    assert np.allclose(sim.object_pose("cup"), T, atol=1e-9)
+    sim.set_object_pose("cup", scene.body("cup").T_world_body)
+    hold(sim, sim.joint_positions(), (-1, -1), 15)
+    assert np.allclose(sim.object_pose("cup"), scene.body("cup").T_world_body, atol=1e-3)
+    with pytest.raises(UnknownNameError, match="cup"):
+        sim.object_pose("mug")
+
+
+def test_base_and_joints_respect_velocity_limits(sim, spec):
+    q = sim.joint_positions()
+    target = q.copy()
+    target[spec.group_indices("base")] = (1.0, 0.5, 3.0)
+    target[spec.group_indices("left_arm")[0]] += 1.0
+    limits = spec.velocity_limits()
+    peak = np.zeros_like(q)
+    for _ in range(20):
+        sim.step(spec.action_from_q(target))
+        peak = np.maximum(peak, np.abs(sim.joint_velocities()))
+    # The clamp is on the motor's velocity target; the solver lets coupled joints overshoot it by a few %.
+    over = np.flatnonzero(peak > limits * 1.05)
+    assert not over.size, [(spec.joint_names[i], peak[i]) for i in over]
+    assert peak[spec.group_indices("base")[0]] > 0.5 * limits[spec.group_indices("base")[0]]
+
+
+def test_contacts_are_named_and_oriented(sim, spec):
+    hold(sim, sim.joint_positions(), (-1, -1), 3)
+    on_cup = [c for c in sim.contacts("cup") if c.body_b == "table"]
+    assert on_cup and all(c.body_a == "cup" and c.link_a == "cup" for c in on_cup)
+    assert all(c.normal[2] > 0.99 for c in on_cup)  # from the table (B) up to the cup (A)
+    assert sum(c.normal_force for c in on_cup) == pytest.approx(0.15 * 9.81, rel=0.1)
+    reverse = sim.contacts("table", "cup")
+    assert reverse and all(c.body_a == "table" and c.body_b == "cup" and c.normal[2] < -0.99 for c in reverse)
+    assert not sim.contacts(spec.name, "cup")
+
+
+def test_two_backends_live_in_one_process(spec, scene):
+    with make_backend("pybullet", spec) as a, make_backend("pybullet", spec) as b:
+        a.load_scene(scene)
+        b.load_scene(scene)
+        assert a.client != b.client
+        q = a.joint_positions()
+        target = q.copy()
+        target[0] += 0.3
+        hold(a, target, (-1, -1), 15)
+        assert a.base_pose()[0] > 0.2 and b.base_pose()[0] == pytest.approx(0.0, abs=1e-6)
+
+
+# ---------------------------------------------------------------- sensing
+def test_render_ids_and_depth_match_ray_casts(sim):
+    img = sim.render("eyes", 128, 128)
+    seg, depth = img.segmentation, img.depth_m
+    assert img.rgb.shape == (128, 128, 3) and img.rgb.dtype == np.uint8
+    assert depth.dtype == np.float32 and seg.dtype == np.int32
+    ids = set(np.unique(seg).tolist())
+    assert {sim.object_id("cup"), sim.object_id("table"), sim.robot_id} <= ids
+    # The cup's centre projects onto cup pixels: checks K, T_world_camera and the image orientation.
+    p_cam = np.linalg.inv(img.T_world_camera) @ np.append(sim.object_pose("cup")[:3, 3] + (0, 0, 0.05), 1.0)
+    u, v, w = img.K @ np.array([-p_cam[1], -p_cam[2], p_cam[0]])
+    assert seg[int(v / w), int(u / w)] == sim.object_id("cup")
+
+    rows, cols = np.mgrid[4:124:6, 4:124:6]
+    rows, cols = rows.ravel(), cols.ravel()
+    d_opt = np.linalg.inv(img.K) @ np.stack([cols + 0.5, rows + 0.5, np.ones_like(cols, dtype=float)])
+    d_world = img.T_world_camera[:3, :3] @ np.stack([d_opt[2], -d_opt[0], -d_opt[1]])  # optical -> body axes
+    origin = img.T_world_camera[:3, 3]
+    hits = sim.ray_cast(np.tile(origin, (len(rows), 1)), origin + 12.0 * d_world.T)
+    ray_depth = (hits.position - origin) @ img.T_world_camera[:3, 0]
+    # Compare away from depth edges (second differences allow slanted surfaces) and the robot,
+    # whose visual shapes differ from the collision shapes the rays hit.
+    d = depth.astype(float)
+    curvature = np.maximum(np.abs(d[rows, cols - 1] + d[rows, cols + 1] - 2 * d[rows, cols]),
+                           np.abs(d[rows - 1, cols] + d[rows + 1, cols] - 2 * d[rows, cols]))
+    same_body = np.all([seg[rows + dr, cols + dc] == seg[rows, cols] for dr in (-1, 0, 1) for dc in (-1, 0, 1)], axis=0)
+    smooth = (curvature < 0.01) & same_body & (seg[rows, cols] != sim.robot_id) & hits.hit
+    assert smooth.sum() > 200
+    assert np.mean(np.abs(ray_depth[smooth] - depth[rows, cols][smooth]) < 0.01) > 0.97
+    assert np.mean(hits.body_id[smooth] == seg[rows, cols][smooth]) > 0.97
+
+
+def test_render_view_and_the_wrist_camera_see_the_expected_bodies(sim):
+    cup = sim.object_pose("cup")[:3, 3] + (0.0, 0.0, 0.05)
+    T_world_view = make_T(cup + (-0.5, 0.0, 0.0))  # +x forward: looking at the cup along world +x
+    img = sim.render_view(T_world_view, 40.0, 64, 48)
+    assert img.segmentation.shape == (48, 64) and img.segmentation[24, 32] == sim.object_id("cup")
+    axis = sim.ray_cast(T_world_view[None, :3, 3], T_world_view[None, :3, 3] + (1.0, 0.0, 0.0))
+    assert axis.body_id[0] == sim.object_id("cup")  # the handle, which faces -x
+    assert img.depth_m[24, 32] == pytest.approx(axis.fraction[0], abs=0.005)
+    wrist = sim.render("left_wrist", 64, 64)
+    assert sim.robot_id in wrist.segmentation  # its own fingers and palm
+
+
+def test_ray_cast_chunks_large_batches_and_reports_misses(sim):
+    xy = np.random.default_rng(1).uniform(-3.5, 3.5, size=(17000, 2))
+    down = sim.ray_cast(np.c_[xy, np.full(len(xy), 3.0)], np.c_[xy, np.full(len(xy), -1.0)])
+    assert down.hit.all() and np.all((down.fraction > 0) & (down.fraction < 1))
+    assert set(np.unique(down.body_id)) >= {sim.object_id("floor"), sim.object_id("table")}
+    assert np.allclose(down.normal[down.body_id == sim.object_id("floor")], (0, 0, 1), atol=1e-6)
+    up_ends = np.c_[xy[:10], np.full(10, 5.0)]
+    up = sim.ray_cast(np.c_[xy[:10], np.full(10, 3.0)], up_ends)
+    assert not up.hit.any() and np.all(up.body_id == -1) and np.all(up.fraction == 1.0)
+    assert np.array_equal(up.position, up_ends) and not up.normal.any()
+
+
+# ---------------------------------------------------------------- state save and restore
+def _trajectory(sim: SimBackend, actions: list[np.ndarray]) -> list[np.ndarray]:
+    out = []
+    for a in actions:
+        sim.step(a)
+        out.append(np.concatenate([sim.joint_positions(), sim.object_pose("cup").ravel(),
+                                   sim.object_pose("plate").ravel()]))
+    return out
+
+
+@pytest.mark.parametrize("grasp_mode", GRASP_MODES)
+def test_restore_then_step_repeats_the_trajectory_exactly(spec, scene, kin, grasp_mode):
+    with make_backend("pybullet", spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
+        sim.load_scene(scene)
+        _, (_, q_pre, q_grasp, q_lift) = side_grasp_plan(sim, kin)
+        sim.set_robot_q(q_pre)
+        actions = [spec.action_from_q(q_pre + (q_grasp - q_pre) * min(1.0, i / 15), (-1, -1)) for i in range(20)]
+        actions += [spec.action_from_q(q_grasp, (1, -1))] * 20
+        actions += [spec.action_from_q(q_grasp + (q_lift - q_grasp) * i / 20, (1, -1)) for i in range(1, 21)]
+        start = sim.save_state()
+        first = _trajectory(sim, actions)
+        assert sim.held_object("left") == "cup"
+
+        sim.restore_state(start)
+        assert sim.time_s == pytest.approx(start.time_s) and sim.held_object("left") is None
+        again = _trajectory(sim, actions[:30])
+        assert all(np.array_equal(a, b) for a, b in zip(first, again))
+        # A save drops the contact caches (see PyBulletBackend.save_state): from here on the run
+        # is the one that restoring `middle` repeats, not `first`.
+        middle = sim.save_state()
+        assert np.array_equal(sim.joint_positions(), again[-1][:len(middle.q)])
+        if grasp_mode == "assisted":
+            assert [a.obj for a in middle.attachments] == ["cup"]
+        rest = _trajectory(sim, actions[30:])
+        sim.restore_state(middle)
+        assert sim.held_object("left") == "cup" and sim.time_s == pytest.approx(middle.time_s)
+        tail = _trajectory(sim, actions[30:])
+        assert all(np.array_equal(a, b) for a, b in zip(rest, tail))
+
+        sim.load_scene(scene)
+        with pytest.raises(MomagenError, match="before the last load_scene"):
+            sim.restore_state(start)
+
+
+def test_state_saver_restores_the_world(sim):
+    before = sim.object_pose("cup")
+    with sim.state_saver():
+        sim.set_object_pose("cup", T_from_xyz_rpy((0.0, 0.0, 2.0)))
+        hold(sim, sim.joint_positions(), (-1, -1), 5)
+    assert np.array_equal(sim.object_pose("cup"), before)
+
+
+# ---------------------------------------------------------------- grasping
+@pytest.mark.parametrize("grasp_mode", GRASP_MODES)
+def test_scripted_side_grasp_lifts_the_cup(spec, scene, kin, grasp_mode):
+    with make_backend("pybullet", spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
+        assert isinstance(sim, PyBulletBackend)
+        sim.load_scene(scene)
+        z0, (q_high, q_pre, q_grasp, q_lift) = side_grasp_plan(sim, kin)
+        move(sim, sim.joint_positions(), q_high, (-1, -1))
+        move(sim, q_high, q_pre, (-1, -1))
+        move(sim, q_pre, q_grasp, (-1, -1), min_s=1.0)
+        assert sim.held_object("left") is None
+        hold(sim, q_grasp, (1, -1), 30)
+        assert sim.held_object("left") == "cup"
+        move(sim, q_grasp, q_lift, (1, -1), min_s=1.5)
+        hold(sim, q_lift, (1, -1), 30)
+        T_cup = sim.object_pose("cup")
+        assert T_cup[2, 3] - z0 >= 0.10
+        assert T_cup[2, 2] > math.cos(math.radians(10))  # still upright in the hand
+        assert sim.held_object("left") == "cup" and sim.held_object("right") is None
+        assert sim.gripper_width("left") > 0.07  # squeezing the cup, not closed on nothing
+        hold(sim, q_lift, (-1, -1), 30)  # open: the cup falls back to the table
+        assert sim.held_object("left") is None
+        assert sim.object_pose("cup")[2, 3] < z0 + 0.05

@@ -1,0 +1,139 @@
+"""Record a task's source demo with the scripted operator (no human teleoperator is available here).
+
+    python tools/record_source_demo.py --task pick_cup [--seed 0] [--grasp-mode assisted]
+    python tools/record_source_demo.py --all
+
+The demos shipped in ``tasks/<name>/source_demo.hdf5`` were made with this tool, not by a person:
+:class:`momagen.operator.Operator` drives in legs with hesitations, weaves, overshoots and
+corrects, pauses before contact, and moves at varying speeds. Each task's script lives in
+``tools/source_demos/<task>.py`` as ``record(op, task) -> list of phase step marks``.
+
+The tool writes the demo (robomimic layout, see :mod:`momagen.demo_io`), then rewrites the
+``annotation:`` block at the end of ``task.yaml`` with the recorded step indices (so the
+annotation and the demo always agree) and prints a summary. Users with a display record their
+own demos with ``tools/teleop.py`` into the same format and annotate them by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from momagen.cli import run
+from momagen.collision import CollisionWorld
+from momagen.demo_io import DatasetInfo, DemoWriter, StepRecorder, annotation_from_phases, scene_to_dict
+from momagen.errors import MomagenError
+from momagen.kinematics import Kinematics
+from momagen.operator import Operator
+from momagen.predicates import make_checker
+from momagen.sim_backends import make_backend
+from momagen.task import ArmSubtask, Phase, TaskSpec, available_tasks, load_task
+
+SCRIPTS = Path(__file__).resolve().parent / "source_demos"
+REPO = Path(__file__).resolve().parents[1]
+
+
+def load_script(task: str):
+    path = SCRIPTS / f"{task}.py"
+    if not path.is_file():
+        known = sorted(p.stem for p in SCRIPTS.glob("*.py"))
+        raise MomagenError(f"no operator script for task '{task}' in {SCRIPTS} (scripts: {', '.join(known)})")
+    spec = importlib.util.spec_from_file_location(f"source_demo_{task}", path)
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+def phases_with_steps(task: TaskSpec, marks: list[dict[str, tuple[int, int]]]) -> tuple[Phase, ...]:
+    """The task's annotation with the recorded (mp_end_step, subtask_term_step) of each arm."""
+    if len(marks) != len(task.phases):
+        raise MomagenError(f"the {task.name} script marked {len(marks)} phases, the task has {len(task.phases)}")
+    out = []
+    for phase, mark in zip(task.phases, marks):
+        arms: dict[str, ArmSubtask | None] = {}
+        for side, a in phase.arms.items():
+            if a is None:
+                arms[side] = None
+                continue
+            mp_end, term = mark[side]
+            arms[side] = ArmSubtask(a.object_ref, a.attached_obj, int(mp_end), int(term), a.retract_type,
+                                    a.symmetric_object)
+        out.append(Phase(phase.type, arms))
+    return tuple(out)
+
+
+def rewrite_annotation(task_yaml: Path, annotation: dict) -> None:
+    """Replace the ``annotation:`` block (the last top-level key of a task file) in place."""
+    lines = task_yaml.read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("annotation:"))
+    block = ["annotation:", "  phases:"]
+    for ph in annotation["phases"]:
+        block.append(f"    - type: {ph['type']}")
+        for side in ("left", "right"):
+            a = ph[side]
+            block.append(f"      {side}: " + ("null" if a is None else yaml.safe_dump(a, default_flow_style=True, sort_keys=False,
+                                                                                     width=1000).strip()))
+    task_yaml.write_text("\n".join(lines[:start] + block) + "\n")
+
+
+def record(task_name: str, seed: int, grasp_mode: str) -> dict:
+    task = load_task(task_name)
+    script = load_script(task.name)
+    config = task.backend_config(grasp_mode=grasp_mode)
+    rng = np.random.default_rng(seed)
+    with make_backend("pybullet", task.robot, config) as backend:
+        backend.load_scene(task.scene)
+        checker = make_checker(task)
+        checker.reset(backend)
+        recorder = StepRecorder(backend, task.robot)
+        world = CollisionWorld(task.robot, task.scene)
+        op = Operator(backend, Kinematics(task.robot), rng, recorder.record, collision_world=world,
+                      on_step=lambda: checker.update(backend))
+        marks = script.record(op, task)
+        success = checker.success()
+        phases = phases_with_steps(task, marks)
+        annotation = annotation_from_phases(phases)
+        demo = recorder.finish(annotation=annotation, success=success)
+        info = DatasetInfo(task=task.name, robot=task.robot.name, backend="pybullet", backend_config=config.to_dict(),
+                           control_hz=config.control_hz, task_path=os.path.relpath(task.path, REPO),
+                           method="scripted_operator", seed=seed, scene=scene_to_dict(task.scene))
+        with DemoWriter(task.source_demo, info) as writer:
+            writer.append(demo)
+    rewrite_annotation(task.path, annotation)
+    base = demo.obs.base_pose
+    moving = np.linalg.norm(np.diff(base[:, :2], axis=0), axis=1) / op.dt > 0.02
+    summary = {"task": task.name, "success": success, "reason": checker.reason(), "steps": demo.num_steps,
+               "duration_s": round(demo.num_steps * op.dt, 1), "base_motion_fraction": round(float(moving.mean()), 3),
+               "base_travel_m": round(float(np.linalg.norm(np.diff(base[:, :2], axis=0), axis=1).sum()), 2),
+               "file": str(task.source_demo), "annotation": annotation}
+    return summary
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--task", help=f"one of {', '.join(available_tasks())}")
+    parser.add_argument("--all", action="store_true", help="record every task that has a script")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the operator's hesitations and noise")
+    parser.add_argument("--grasp-mode", default="assisted", choices=["physical", "assisted"])
+    args = parser.parse_args()
+    names = sorted(p.stem for p in SCRIPTS.glob("*.py")) if args.all else [args.task]
+    if names == [None]:
+        parser.error("give --task NAME or --all")
+    failed = 0
+    for name in names:
+        summary = record(name, args.seed, args.grasp_mode)
+        print(json.dumps({k: v for k, v in summary.items() if k != "annotation"}))
+        failed += not summary["success"]
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    run(main)
