@@ -162,14 +162,12 @@ def _sink_surfaces(p: dict[str, Any]) -> list[Surface]:
     return [Surface("basin", T_from_xyz_rpy((0.0, 0.0, p["height"] - depth)), (bx / 2 - 0.02, by / 2 - 0.02))]
 
 
-@register_kind("sink", "furniture", surfaces=_sink_surfaces, size=[1.0, 0.6], height=0.9, basin=[0.45, 0.36, 0.22],
-               top=0.04)
+@register_kind("sink", "furniture", surfaces=_sink_surfaces, size=[1.0, 0.6], height=0.9, basin=[0.45, 0.36, 0.22])
 def _sink(p):
     """A cabinet whose top has a rectangular basin; the basin floor is at height - basin depth."""
     lx, ly = p["size"]
     bx, by, depth = p["basin"]
-    h, t = p["height"], p["top"]
-    floor_z = h - depth
+    floor_z = p["height"] - depth
     shapes = [box((lx - 0.04, ly - 0.06, floor_z - 0.02), (0, -0.01, (floor_z - 0.02) / 2), WOOD),
               box((bx, by, 0.02), (0, 0, floor_z - 0.01), STEEL)]
     # Four rim blocks around the basin, full depth of the basin.

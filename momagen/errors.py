@@ -21,6 +21,7 @@ class SpecError(MomagenError):
     def __init__(self, file: str | Path, field: str | None, message: str) -> None:
         self.file = str(file)
         self.field = field
+        self.message = message
         where = f"{self.file}, field '{field}'" if field else self.file
         super().__init__(f"{where}: {message}")
 

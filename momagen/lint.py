@@ -87,10 +87,8 @@ def _display(path: Path) -> str:
 
 def _problem_from(exc: MomagenError, display: str, task_file: Path) -> Problem:
     if isinstance(exc, SpecError):
-        where = f"{exc.file}, field '{exc.field}'" if exc.field else exc.file
-        message = str(exc)[len(where) + 2:] if str(exc).startswith(where) else str(exc)
         same = Path(exc.file).resolve() == task_file.resolve() if exc.file else False
-        return Problem(display if same else exc.file, exc.field, message)
+        return Problem(display if same else exc.file, exc.field, exc.message)
     return Problem(display, None, str(exc))
 
 

@@ -179,9 +179,9 @@ def validate_randomization(raw: Any, scene: SceneSpec, objects: tuple[str, ...],
     extras: dict[str, tuple[FloorObstacles | None, Clutter | None, str | None]] = {}
     for level in LEVELS:
         fld = f"{where}.{level}"
-        data = raw.get(level)
         if level not in raw:
             raise SpecError(path, fld, f"is required but missing (every task defines {', '.join(LEVELS)})")
+        data = raw[level]
         _keys(path, fld, data, {"extends", "objects", "floor_obstacles", "clutter"})
         extends = data.get("extends")
         if extends is not None and (extends not in LEVELS or extends == level):
@@ -405,7 +405,7 @@ class _Shapes:
         return self._objs[i]
 
 
-def closer_than(a: _Shapes, b: _Shapes, gap_m: float = 0.0) -> bool:
+def _closer_than(a: _Shapes, b: _Shapes, gap_m: float = 0.0) -> bool:
     """True if ``a`` and ``b`` interpenetrate or, for ``gap_m`` > 0, are less than ``gap_m`` apart."""
     if np.any(a.body_lo - gap_m > b.body_hi) or np.any(b.body_lo - gap_m > a.body_hi):
         return False
@@ -667,8 +667,8 @@ class SceneSampler:
         """Whether ``shapes`` hits the furniture or comes within ``gap_m`` (``gaps[name]``) of a placed body."""
         gaps = gaps or {}
         near = np.flatnonzero(((self._static_lo <= shapes.body_hi) & (shapes.body_lo <= self._static_hi)).all(1))
-        return any(closer_than(shapes, self._static[k]) for k in near.tolist()) or any(
-            closer_than(shapes, p, gaps.get(p.name, gap_m)) for p in placed)
+        return any(_closer_than(shapes, self._static[k]) for k in near.tolist()) or any(
+            _closer_than(shapes, p, gaps.get(p.name, gap_m)) for p in placed)
 
     def _candidate(self, rng: np.random.Generator) -> SceneSample | Rejection:
         task, spec = self.task, self.spec

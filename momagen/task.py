@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -49,6 +49,9 @@ from momagen.geometry import T_from_xyz_rpy
 from momagen.robot import SIDES, RobotSpec, load_robot
 from momagen.scene import BodySpec, SceneSpec, load_scene
 from momagen.sim_backends.base import BackendConfig
+
+if TYPE_CHECKING:  # randomize imports this module
+    from momagen.randomize import LevelSpec
 
 REPO_TASKS_DIR = Path(__file__).resolve().parents[1] / "tasks"
 SCENES_DIR = Path(__file__).resolve().parent / "scenes"
@@ -107,7 +110,7 @@ class TaskSpec:
     objects: tuple[str, ...]
     placements: dict[str, Placement]
     success: dict[str, Any]
-    randomization: dict[str, dict[str, Any]]
+    randomization: dict[str, LevelSpec]
     source_demo: Path
     phases: tuple[Phase, ...]
     sim: dict[str, Any] = field(default_factory=dict)

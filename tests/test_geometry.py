@@ -8,8 +8,18 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from momagen.geometry import (T_from_xyyaw, T_from_xyz_rpy, T_inv, make_T, matrix_to_quat, pose_error, quat_to_matrix,
-                              rpy_to_matrix, wrap_angle, yaw_of)
+from momagen.geometry import (
+    T_from_xyyaw,
+    T_from_xyz_rpy,
+    T_inv,
+    make_T,
+    matrix_to_quat,
+    pose_error,
+    quat_to_matrix,
+    rpy_to_matrix,
+    wrap_angle,
+    yaw_of,
+)
 
 
 def random_rotations(n: int, seed: int = 0) -> list[np.ndarray]:

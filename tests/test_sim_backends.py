@@ -316,6 +316,26 @@ def test_scripted_side_grasp_lifts_the_cup(spec, scene, kin, grasp_mode):
         assert T_cup[2, 2] > math.cos(math.radians(10))  # still upright in the hand
         assert sim.held_object("left") == "cup" and sim.held_object("right") is None
         assert sim.gripper_width("left") > 0.07  # squeezing the cup, not closed on nothing
+        for finger in spec.arms["left"].finger_links:
+            squeeze = sum(c.normal_force for c in sim.contacts(spec.name, "cup") if c.link_a == finger)
+            assert squeeze == pytest.approx(spec.gripper.max_force, rel=0.15), finger
         hold(sim, q_lift, (-1, -1), 30)  # open: the cup falls back to the table
         assert sim.held_object("left") is None
         assert sim.object_pose("cup")[2, 3] < z0 + 0.05
+
+
+def test_fingers_stay_within_limits_when_the_squeezed_object_vanishes(spec, scene, kin):
+    with make_backend("pybullet", spec) as sim:
+        sim.load_scene(scene)
+        _, (_, _, q_grasp, _) = side_grasp_plan(sim, kin)
+        sim.set_robot_q(q_grasp)
+        hold(sim, q_grasp, (1, -1), 10)
+        assert sim.held_object("left") == "cup"
+        sim.set_object_pose("cup", T_from_xyz_rpy((2.5, -2.5, 0.0)))
+        lower, upper = spec.limits(spec.arms["left"].gripper_joints)
+        fingers = [spec.joint_names.index(j) for j in spec.arms["left"].gripper_joints]
+        for _ in range(10):
+            sim.step(spec.action_from_q(q_grasp, (1, -1)))
+            q = sim.joint_positions()[fingers]
+            assert np.all(q >= lower - 2e-3) and np.all(q <= upper + 2e-3)
+        assert sim.gripper_width("left") == pytest.approx(2 * spec.gripper.closed, abs=2e-3)

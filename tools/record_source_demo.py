@@ -17,9 +17,9 @@ own demos with ``tools/teleop.py`` into the same format and annotate them by han
 from __future__ import annotations
 
 import argparse
-import os
 import importlib.util
 import json
+import os
 import sys
 from pathlib import Path
 

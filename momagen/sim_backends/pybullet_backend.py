@@ -7,18 +7,21 @@ built from its primitive shapes, with the centre of mass and inertia of
 :func:`~momagen.sim_backends.base.mass_properties`; PyBullet reports and sets a body's pose at
 its centre of mass, so every pose read or write converts to the BodySpec frame.
 
-Grasping: the two fingers of a parallel gripper are coupled by a gear constraint (they mirror
-each other, so a squeezed object cannot drift to one joint limit), finger contacts keep friction
-anchors and a little torsional friction (an object does not pivot about the grasp axis). With
-PyBullet's iterative solver, a position-controlled finger pressing on an object reaches a squeeze
-of about ``iterations * finger mass * URDF finger speed * physics rate`` (7 N with the defaults),
-below ``max_force``; driving the finger faster to squeeze harder pushes it through thin walls.
+Grasping: a finger closes under position control at its URDF speed; once every finger of a
+gripper touches the same dynamic body short of its target, the gripper squeezes it: the finger
+motors are switched off and a joint torque of ``max_force`` pushes each finger. (A position motor
+pressing on an object only gets what PyBullet's iterative solver converges to in its iterations,
+about iterations * finger mass * finger speed * physics rate = 7 N here, and the held object
+creeps; an applied torque is balanced exactly.) The two fingers of a parallel gripper are coupled
+by a gear constraint, so a squeezed object cannot drift to one joint limit, and finger contacts
+keep friction anchors and some torsional friction.
 
 Things about PyBullet that this module works around:
 
 * ``setJointMotorControlArray`` has no ``maxVelocity``; a joint motor keeps the velocity clamp of an
   earlier ``setJointMotorControl2`` call, so the URDF velocity limits are set once per joint at load
   and every step sends one array call. Without it the motors ignore the URDF limits.
+  (``changeDynamics(maxJointVelocity=...)`` looks per joint but sets one clamp for the whole body.)
 * The motor's position gain is per physics step (it asks for ``kp * error / dt``), so the config
   gives a bandwidth in 1/s and the gain is derived from the physics rate.
 * Collision and visual shape arrays keep only their first 16 shapes (a longer visual array
@@ -71,6 +74,7 @@ _TOUCH_TOLERANCE_M = 1e-3  # a contact point at most this far apart counts as to
 _MAX_SHAPES = 16  # PyBullet shape arrays keep only 16 shapes (and a longer visual array crashes)
 _VISUAL_LINK_MASS_SHARE = 1e-3  # mass share of a link that carries only visual shapes
 _SQUEEZE_SHORT_M = 1e-3  # a finger this far short of its target while touching an object squeezes it
+_RUNAWAY_SPEED_FACTOR = 2.0  # a squeezing finger faster than this times its URDF speed has lost its object
 _GEAR_ERP = 0.8  # share of a finger asymmetry corrected per step (0.2 leaves a cup 8 mm off-centre)
 _GEOM = {"box": p.GEOM_BOX, "cylinder": p.GEOM_CYLINDER, "sphere": p.GEOM_SPHERE}
 
@@ -275,6 +279,7 @@ class PyBulletBackend(SimBackend):
             else:
                 self._joint_slots.append((slices[group], idx))
         self._lower, self._upper = spec.limits()
+        self._speed_limit = spec.velocity_limits()
         self._wrap = np.array([spec.joints[j].kind in ("revolute", "continuous") and j in spec.joint_groups["base"]
                                for j in names])
         self._targets = np.zeros(len(names))
@@ -312,6 +317,9 @@ class PyBulletBackend(SimBackend):
             if squeeze:  # a joint torque lasts one physics step
                 p.setJointMotorControlArray(uid, squeeze, p.TORQUE_CONTROL, forces=squeeze_force, physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
+            if squeeze and self._stop_runaway_fingers():
+                squeeze = [i for side in self._squeezing for i in self._fingers[side][0]]
+                squeeze_force = squeeze_force[:len(squeeze)]
         self._step_count += 1
         self._update_squeeze()
         if self.config.grasp_mode == "assisted":
@@ -332,14 +340,28 @@ class PyBulletBackend(SimBackend):
                                     targetPositions=self._targets.tolist(), forces=forces,
                                     positionGains=self._kp, physicsClientId=self.client)
 
-    def _update_squeeze(self) -> None:
-        """Switch each gripper between position control and squeezing.
+    def _stop_runaway_fingers(self) -> bool:
+        """End the squeeze of a gripper whose object is gone (a finger closing faster than its URDF
+        speed) and put a finger that overshot its joint limit in that physics step back on it."""
+        cid, uid, stopped = self.client, self.robot_uid, False
+        for side in list(self._squeezing):
+            joints, pos = self._fingers[side]
+            states = p.getJointStates(uid, joints, physicsClientId=cid)
+            if all(abs(s[1]) <= self._speed_limit[k] * _RUNAWAY_SPEED_FACTOR for s, k in zip(states, pos)):
+                continue
+            self._squeezing.discard(side)
+            stopped = True
+            for i, k, s in zip(joints, pos, states):
+                q = min(max(s[0], self._lower[k]), self._upper[k])
+                if q != s[0]:
+                    p.resetJointState(uid, i, q, 0.0, physicsClientId=cid)
+        if stopped:
+            self._send_targets()
+        return stopped
 
-        A gripper squeezes (its fingers pushed with ``max_force`` by a joint torque, their motors
-        off) while every finger touches the same dynamic body short of its target. A position
-        motor pressing on an object only reaches what the iterative solver converges to in its
-        iterations (about 4 N here); an applied torque is balanced by the contact exactly.
-        """
+    def _update_squeeze(self) -> None:
+        """Switch each gripper between position control and squeezing (see the module docstring):
+        it squeezes while every finger touches the same dynamic body short of its target."""
         before = set(self._squeezing)
         q = self.joint_positions()
         now = set()
@@ -493,6 +515,9 @@ class PyBulletBackend(SimBackend):
             raise MomagenError(f"set_object_pose('{name}'): expected a finite 4x4 transform, got shape {T.shape}")
         for side in [s for s, g in self._grips.items() if g.obj == name]:
             self._release(side)
+        if self._squeezing:  # the squeezed object may be gone: close on position control again
+            self._squeezing.clear()
+            self._send_targets()
         self._reset_body(body, T)
 
     # ---------------------------------------------------------------- state
