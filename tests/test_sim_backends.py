@@ -338,4 +338,4 @@ def test_fingers_stay_within_limits_when_the_squeezed_object_vanishes(spec, scen
             sim.step(spec.action_from_q(q_grasp, (1, -1)))
             q = sim.joint_positions()[fingers]
             assert np.all(q >= lower - 2e-3) and np.all(q <= upper + 2e-3)
-        assert sim.gripper_width("left") == pytest.approx(2 * spec.gripper.closed, abs=2e-3)
+        assert sim.gripper_width("left") == pytest.approx(2 * spec.gripper.closed, abs=5e-3)

@@ -51,9 +51,11 @@ class BackendConfig:
     control_hz: float = 30.0
     """Rate of :meth:`SimBackend.step` (Hz); one control step holds one action."""
     physics_hz: float = 60.0
-    """Physics rate (Hz); must be an integer multiple of ``control_hz``. In ``demo_room`` with
-    PyBullet, 60 Hz with 20 solver iterations holds a lifted cup upright (tilt < 1 degree) and a
-    control step takes about 0.9 ms; 120 and 240 Hz hold no better and cost 2x and 4x."""
+    """Physics rate (Hz); must be an integer multiple of ``control_hz``. Measured in ``demo_room``
+    with PyBullet: at 60 Hz with 20 solver iterations a lifted cup stays upright in the hand
+    (< 1 degree; a 0.6 kg one < 3 degrees while the base drives) and a control step takes
+    0.7-0.9 ms with the robot moving (1.4-2.3 ms while it squeezes an object); 120 and 240 Hz
+    hold no better and cost about 2x and 4x."""
     grasp_mode: str = "physical"
     """``physical``: objects are held by finger friction only. ``assisted``: additionally, a fixed
     joint attaches the object to the palm while the gripper is commanded closed and every finger
@@ -61,8 +63,8 @@ class BackendConfig:
     gravity: float = -9.81
     """Acceleration along world z (m/s^2)."""
     solver_iterations: int = 20
-    """Constraint-solver iterations per physics step. Fewer let a squeezed object creep: with 10, a
-    0.6 kg cup pivots 18 degrees in the hand while the base drives; with 20, under 1 degree."""
+    """Constraint-solver iterations per physics step. Fewer let a squeezed object creep: while the
+    base drives, a 0.6 kg cup slips out of the hand with 10, pivots 10 degrees with 15, 2 with 20."""
     contact_erp: float = 0.5
     """Fraction of a contact's penetration removed per physics step (0-1]; higher keeps squeezing
     fingers from sinking into thin walls."""
@@ -85,6 +87,8 @@ class BackendConfig:
     grasp axis)."""
     self_collision: bool = True
     """Collide robot links with each other (adjacent links and ``collision_ignore`` pairs skipped)."""
+    gui: bool = False
+    """Open the simulator's own window (needs a display; used by ``tools/teleop.py``)."""
     assisted_max_force: float = 400.0
     """Largest force (N) the assisted-grasp joint applies to keep the object on the palm."""
 

@@ -29,13 +29,13 @@ Things about PyBullet that this module works around:
 * A multibody whose base inertial frame is rotated gets its collision shapes misplaced, so the
   inertial frames are kept axis-aligned.
 * Bullet caches contact points between steps and ``saveState``/``restoreState`` do not bring them
-  back faithfully (a compound body's contact manifolds are all restored from the first saved one;
-  maximal-coordinate bodies keep a stale world inertia), so a restored run drifts from the original
-  by 1e-10 to 1e-4. Here a state is the exact joint and body states plus the backend's own state,
-  and saving or restoring empties the contact caches: restore-then-step repeats what followed the
-  save bit for bit. The price is that a save itself perturbs the run a little (cached contact
-  points and friction anchors are rebuilt), so a run that saves midway is not bit-identical to one
-  that does not.
+  back faithfully (a compound body's contact manifolds are all restored from the first saved
+  one), so a restored run drifts from the original by 1e-10 to 1e-4; maximal-coordinate rigid
+  bodies do not even repeat from one restore to the next. Here a state is the exact joint and
+  body states plus the backend's own state, and saving or restoring empties the contact caches:
+  restore-then-step repeats what followed the save bit for bit. The price is that a save itself
+  perturbs the run a little (cached contact points and friction anchors are rebuilt), so a run
+  that saves midway is not bit-identical to one that does not.
 * ``rayTestBatch`` returns one result fewer than asked for a batch of exactly its maximum size,
   and refuses larger ones: rays go in chunks one smaller.
 * Only the TinyRenderer works without a GPU (EGL renders blank images); shadows are off. It
@@ -115,14 +115,14 @@ def _disconnect(client: int) -> None:
 
 
 class PyBulletBackend(SimBackend):
-    """PyBullet DIRECT backend. ``client``, ``robot_uid``, :meth:`body_uid` and :meth:`link_index`
+    """PyBullet backend (DIRECT; GUI when ``config.gui``). ``client``, ``robot_uid``, :meth:`body_uid` and :meth:`link_index`
     are exposed for PyBullet-specific code and tests."""
 
     name = "pybullet"
 
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
         super().__init__(robot, config)
-        self.client: int = p.connect(p.DIRECT)
+        self.client: int = p.connect(p.GUI if self.config.gui else p.DIRECT)
         self._finalizer = weakref.finalize(self, _disconnect, self.client)
         self.robot_uid = -1
         self._scene_token = 0
@@ -168,7 +168,9 @@ class PyBulletBackend(SimBackend):
 
     def _load_robot(self) -> None:
         cid, spec, cfg = self.client, self.robot, self.config
-        flags = p.URDF_USE_INERTIA_FROM_FILE
+        # Implicit cylinders: without the flag Bullet turns URDF cylinders into polygon hulls whose
+        # surfaces sit 0.5-0.8 mm off the planning world's exact cylinders.
+        flags = p.URDF_USE_INERTIA_FROM_FILE | p.URDF_USE_IMPLICIT_CYLINDER
         if cfg.self_collision:
             flags |= p.URDF_USE_SELF_COLLISION | p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
         self.robot_uid = uid = p.loadURDF(str(spec.urdf_path), useFixedBase=True, flags=flags, physicsClientId=cid)
