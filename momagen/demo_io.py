@@ -247,6 +247,11 @@ class StepRecorder:
     def __len__(self) -> int:
         return len(self._actions)
 
+    def truncate(self, steps: int) -> None:
+        """Forget everything recorded after the first ``steps`` steps (the search backed up)."""
+        del self._rows[steps:]
+        del self._actions[steps:]
+
     def observe(self) -> Frames:
         """The current state as one row."""
         b, spec = self.backend, self.spec

@@ -1,0 +1,248 @@
+"""``python -m momagen.search``: generate demonstrations of a task from its one source demo.
+
+    python -m momagen.search --task put_dishes_away [--level D0|D1|D2] [--num-demos N]
+        [--max-attempts M] [--seed S] [--method NAME] [--backend NAME] [--config FILE]
+        [--out DIR] [--rerun] [--attempt I] [--list-methods]
+
+Writes ``DIR/dataset.hdf5`` (robomimic layout, every successful demo flushed as it completes),
+``DIR/stats.json`` (success rate, visibility, failures by class, time by component) and, with
+``--rerun``, ``DIR/search.rrd``. Attempt ``i`` uses the generator ``default_rng([seed, i])``
+for everything it samples, so ``--attempt i`` re-runs that one attempt alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from momagen.cli import run
+from momagen.demo_io import DatasetInfo, Demo, DemoWriter, StepRecorder, load_demo, scene_to_dict
+from momagen.errors import MomagenError, UnknownNameError
+from momagen.kinematics import Kinematics
+from momagen.predicates import make_checker
+from momagen.randomize import sample_scene
+from momagen.sim_backends import SimBackend, available_backends, make_backend
+from momagen.tamp import source, visibility
+from momagen.tamp.config import GenerationConfig, load_config
+from momagen.tamp.constraints import CONSTRAINTS
+from momagen.tamp.generator import Attempt, AttemptResult
+from momagen.tamp.methods import METHODS, Method, get_method
+from momagen.tamp.tree import COMPONENTS, FAILURES
+from momagen.task import LEVELS, TaskSpec, load_task
+
+log = logging.getLogger("momagen.search")
+
+
+@dataclass
+class RunStats:
+    task: str
+    level: str
+    method: str
+    backend: str
+    seed: int
+    attempts: int = 0
+    successes: int = 0
+    failures: Counter = field(default_factory=Counter)
+    visibility_per_demo: list[float] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
+    started: float = field(default_factory=time.perf_counter)
+    failed_attempts: list[dict] = field(default_factory=list)
+
+    def add(self, index: int, result: AttemptResult, extra_s: float) -> None:
+        self.attempts += 1
+        if result.success:
+            self.successes += 1
+        else:
+            self.failures[result.failure or "timeout"] += 1
+            self.failed_attempts.append({"attempt": index, "failure": result.failure, "reason": result.reason})
+        for k, v in result.seconds.items():
+            self.seconds[k] += v
+        self.seconds["other"] += extra_s
+
+    def to_dict(self) -> dict:
+        total = time.perf_counter() - self.started
+        vis = self.visibility_per_demo
+        return {"task": self.task, "level": self.level, "method": self.method, "backend": self.backend,
+                "seed": self.seed, "attempts": self.attempts, "successes": self.successes,
+                "success_rate": self.successes / self.attempts if self.attempts else 0.0,
+                "visibility_nav": {"mean": float(np.mean(vis)) if vis else None, "per_demo": vis},
+                "failures": {k: self.failures.get(k, 0) for k in FAILURES},
+                "time": {"total_s": round(total, 2),
+                         "per_success_s": round(total / self.successes, 2) if self.successes else None,
+                         "by_component": {k: round(v, 3) for k, v in self.seconds.items()}},
+                "failed_attempts": self.failed_attempts}
+
+
+def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: AttemptResult,
+                       config: GenerationConfig) -> tuple[Demo | None, float]:
+    """Re-run ``demo``'s actions open loop from its initial scene (no saves), record that run, and
+    measure the paper's navigation visibility on it: the fraction of navigation frames (every
+    ``nav_visibility_every``-th is rendered) whose eyes segmentation shows the target."""
+    from momagen.demo_io import scene_from_data
+
+    backend.load_scene(scene_from_data(demo.scene))
+    checker = make_checker(task)
+    checker.reset(backend)
+    recorder = StepRecorder(backend, task.robot)
+    nav_frames = {}
+    for start, end, target in result.nav_steps:
+        for t in range(start, end, max(1, config.nav_visibility_every)):
+            if target:
+                nav_frames[t] = target
+    seen = []
+    size = config.nav_visibility_size
+    for t, action in enumerate(demo.actions):
+        if t in nav_frames:
+            image = backend.render(task.robot.head_camera, size, size)
+            seen.append(visibility.segmentation_visible(image, backend.object_id(nav_frames[t])))
+        recorder.record(action)
+        checker.update(backend)
+    if not checker.success():
+        return None, float("nan")
+    return recorder.finish(annotation=demo.annotation, success=True), float(np.mean(seen)) if seen else 1.0
+
+
+def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]]) -> dict:
+    phases = []
+    for phase, mark in zip(task.phases, marks):
+        entry: dict = {"type": phase.type}
+        for side, a in phase.arms.items():
+            if a is None or side not in mark:
+                entry[side] = None
+                continue
+            _, mp_end, end = mark[side]
+            entry[side] = {"object_ref": a.object_ref, "attached_obj": a.attached_obj, "mp_end_step": int(mp_end),
+                           "subtask_term_step": int(end), "retract_type": a.retract_type,
+                           "symmetric_object": a.symmetric_object}
+        phases.append(entry)
+    return {"phases": phases}
+
+
+def list_methods() -> str:
+    names = list(CONSTRAINTS)
+    width = max(len(n) for n in METHODS) + 2
+    lines = ["method".ljust(width) + " ".join(n[:12].ljust(12) for n in names)]
+    for m in METHODS.values():
+        row = m.table_row()
+        lines.append(m.name.ljust(width) + " ".join(row[n].ljust(12) for n in names))
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(prog="python -m momagen.search", description=__doc__.split("\n")[0])
+    parser.add_argument("--task")
+    parser.add_argument("--level", default="D0")
+    parser.add_argument("--num-demos", type=int, default=10)
+    parser.add_argument("--max-attempts", type=int, default=None, help="default: 3 x num-demos")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--method", default="momagen")
+    parser.add_argument("--backend", default="pybullet")
+    parser.add_argument("--config", type=Path, default=None, help="YAML of GenerationConfig settings")
+    parser.add_argument("--out", type=Path, default=None, help="default outputs/<task>/<level>/<time>")
+    parser.add_argument("--rerun", action="store_true", help="write DIR/search.rrd with every search node")
+    parser.add_argument("--attempt", type=int, default=None, help="re-run only attempt I of this seed")
+    parser.add_argument("--list-methods", action="store_true", help="print each method's constraints and exit")
+    args = parser.parse_args()
+    if args.list_methods:
+        print(list_methods())
+        return 0
+    if not args.task:
+        parser.error("--task is required")
+    task = load_task(args.task)
+    if args.level not in LEVELS:
+        raise UnknownNameError("level", args.level, LEVELS)
+    if args.backend not in available_backends():
+        raise UnknownNameError("backend", args.backend, available_backends())
+    method: Method = get_method(args.method)
+    config = load_config(args.config)
+    out = args.out or Path("outputs") / task.name / args.level / datetime.now().strftime("%Y%m%d-%H%M%S")
+    if out.exists() and any(out.iterdir()):
+        raise MomagenError(f"output folder {out} already exists and is not empty; choose another --out or remove it")
+    out.mkdir(parents=True, exist_ok=True)
+    if not task.source_demo.is_file():
+        raise MomagenError(f"task {task.name} has no source demo at {task.source_demo}; record one first")
+    source_demo = load_demo(task.source_demo)
+    phases = source.segment_source(source_demo, task)
+    backend_config = task.backend_config(grasp_mode=config.grasp_mode)
+    max_attempts = args.max_attempts or 3 * args.num_demos
+    indices = [args.attempt] if args.attempt is not None else range(max_attempts)
+
+    recorder = None
+    if args.rerun:
+        from momagen.rerun_log import Recorder
+
+        recorder = Recorder(out / "search.rrd", app_id=f"momagen_{task.name}")
+        recorder.log_robot_model(task.robot)
+    stats = RunStats(task.name, args.level, method.name, args.backend, args.seed)
+    info = DatasetInfo(task=task.name, robot=task.robot.name, backend=args.backend,
+                       backend_config=backend_config.to_dict(), control_hz=backend_config.control_hz,
+                       task_path=str(task.path), level=args.level, method=method.name, seed=args.seed,
+                       source_demo=str(task.source_demo), config=config.to_dict(), scene=scene_to_dict(task.scene))
+
+    def on_term(signum, frame):  # SIGTERM: finish the files like Ctrl-C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    kin = Kinematics(task.robot)
+    interrupted = False
+    with make_backend(args.backend, task.robot, backend_config) as backend, \
+            DemoWriter(out / "dataset.hdf5", info) as writer:
+        bar = tqdm(total=args.num_demos, unit="demo", dynamic_ncols=True, file=sys.stderr)
+        try:
+            for i in indices:
+                if stats.successes >= args.num_demos:
+                    break
+                t0 = time.perf_counter()
+                rng = np.random.default_rng([args.seed, i])
+                sample = sample_scene(task, args.level, rng, backend=backend)
+                entity = f"attempts/{i:04d}"
+                if recorder is not None:
+                    recorder.log_scene(sample.scene, root=f"{entity}/scene")
+                attempt = Attempt(task, source_demo, phases, sample.scene, backend, kin, method, config, rng, recorder, entity)
+                t_setup = time.perf_counter() - t0
+                result = attempt.run()
+                t1 = time.perf_counter()
+                if result.success and result.demo is not None:
+                    result.demo.annotation = annotation_for(task, result.marks)
+                    demo, vis = (replay_and_measure(backend, task, result.demo, result, config)
+                                 if config.replay_check else (result.demo, float("nan")))
+                    if demo is None:
+                        result = AttemptResult(False, "execution", "the demo did not replay to success open loop",
+                                               None, result.steps, result.seconds)
+                    else:
+                        writer.append(demo)
+                        stats.visibility_per_demo.append(vis)
+                if recorder is not None:
+                    recorder.log_text(f"{entity}/result", f"success={result.success} failure={result.failure} "
+                                      f"{result.reason}", level="INFO" if result.success else "ERROR")
+                stats.add(i, result, t_setup + time.perf_counter() - t1)
+                if result.success:
+                    bar.update(1)
+                bar.set_postfix(attempts=stats.attempts, rate=f"{stats.successes / stats.attempts:.2f}")
+                (out / "stats.json").write_text(json.dumps(stats.to_dict(), indent=2))
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            bar.close()
+            (out / "stats.json").write_text(json.dumps(stats.to_dict(), indent=2))
+            if recorder is not None:
+                recorder.close()
+    print(f"{stats.successes}/{stats.attempts} successful demos -> {out / 'dataset.hdf5'}")
+    print(f"stats: {out / 'stats.json'}" + (f", recording: {out / 'search.rrd'} (rerun {out / 'search.rrd'})"
+                                             if args.rerun else ""))
+    return 130 if interrupted else 0
+
+
+if __name__ == "__main__":
+    run(main)

@@ -1,0 +1,86 @@
+"""Generation settings: one typed, documented, strictly merged config stored with every dataset."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from momagen.errors import SpecError
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """Budgets and thresholds of one generation run. Times in s, distances in m, angles in rad."""
+
+    max_nodes_per_attempt: int = 400
+    """Search nodes (sampled candidates of any kind) an attempt may expand before it times out."""
+    max_seconds_per_attempt: float = 180.0
+    """Wall time an attempt may take before it is classified ``timeout``."""
+    base_candidates: int = 200
+    """Base poses sampled per navigation (ranked cheaply; IK runs only for the best)."""
+    base_ik_top_k: int = 6
+    """Best-ranked base candidates that go on to torso and arm IK."""
+    torso_candidates: int = 2
+    """Torso (eyes) solutions tried per base candidate."""
+    arm_ik_candidates: int = 2
+    """Arm IK solutions tried per torso candidate."""
+    contact_subsample: int = 5
+    """Transformed contact poses checked by IK besides the pregrasp."""
+    visibility_threshold: float = 0.3
+    """Hard visibility: fraction of the target's sample points visible from the eyes at arrival."""
+    visibility_points: int = 48
+    """Points sampled on the target's surface for ray-cast visibility."""
+    base_plan_time_s: float = 2.0
+    arm_plan_time_s: float = 1.0
+    drive_speed: float = 0.7
+    """Fraction of the base velocity limits used when executing a base path."""
+    arm_speed: float = 0.6
+    """Fraction of the joint velocity limits used when executing an arm path."""
+    nav_visibility_every: int = 3
+    """Render the eyes camera on every k-th navigation frame for the paper's visibility metric."""
+    nav_visibility_size: int = 96
+    """Resolution (px) of those renders; the metric only needs > 0 pixels of the target."""
+    replay_check: bool = True
+    """Re-run every successful demo open loop from its initial state and keep that run: the dataset
+    then replays exactly (a saved-and-restored search run can differ slightly from a plain one)."""
+    grasp_mode: str = "assisted"
+    """Grasp model of the backend while generating (see BackendConfig)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None) -> GenerationConfig:
+    """Defaults, then a YAML file's keys, then ``overrides``; unknown keys are errors."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise SpecError(path, None, "config file does not exist")
+        try:
+            loaded = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise SpecError(path, None, f"is not valid YAML ({exc})") from None
+        if not isinstance(loaded, dict):
+            raise SpecError(path, None, "a config file is a mapping of settings")
+        data.update(loaded)
+    data.update(overrides or {})
+    where = str(path) if path is not None else "config"
+    valid = {f.name: f for f in fields(GenerationConfig)}
+    for key, value in data.items():
+        if key not in valid:
+            raise SpecError(where, key, f"unknown setting; valid ones are {', '.join(sorted(valid))}")
+        default = getattr(GenerationConfig, key)
+        kind = type(default)
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+            data[key] = value
+        if not isinstance(value, kind) or (kind in (int, float) and isinstance(value, bool)):
+            raise SpecError(where, key, f"expected a {kind.__name__} like {default!r}, got {value!r}")
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and (not math.isfinite(value) or value < 0):
+            raise SpecError(where, key, f"must be a non-negative number, got {value!r}")
+    return GenerationConfig(**data)

@@ -1,0 +1,489 @@
+"""One generation attempt: the paper's Algorithm 1 as a depth-first search that can back up.
+
+For each phase of the source demo (in order), conditional samplers propose, in this order, a base
+pose, an eyes/torso pose and arm IK for the pregrasp and a subsample of the transformed contact
+poses; then motion (base path, arm path to the pregrasp) and execution (contact replay, held-object
+check, retraction) run in the simulator. A failing node backs up to its parent's next candidate; a
+phase that cannot be solved backs up into the previous phase's choices by restoring the simulator
+state saved at that node (and dropping the recorded steps after it). The gate comes first: when the
+current base already reaches the pregrasp and the target is visible, the robot does not drive.
+
+The search composes small pieces: samplers (:mod:`.samplers`), visibility (:mod:`.visibility`),
+motion planning (:mod:`.motion`), source segments and contact replay (:mod:`.source`,
+:mod:`.contact`), constraints (:mod:`.constraints`) chosen by a :class:`~.methods.Method`, and the
+:class:`~.tree.SearchTree` that owns budgets, timing and logging.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from momagen.collision import CollisionWorld
+from momagen.demo_io import Demo, StepRecorder
+from momagen.geometry import T_from_xyyaw, T_inv
+from momagen.kinematics import IKOptions, Kinematics
+from momagen.predicates import make_checker
+from momagen.scene import SceneSpec
+from momagen.sim_backends import SimBackend
+from momagen.tamp import contact, motion, samplers, source, visibility
+from momagen.tamp.config import GenerationConfig
+from momagen.tamp.constraints import (
+    BimanualTiming,
+    CollisionFree,
+    KinematicFeasibility,
+    Reachability,
+    TaskSuccess,
+    VisibilityManipulating,
+)
+from momagen.tamp.methods import Method
+from momagen.tamp.tree import BudgetExceeded, SearchTree
+from momagen.task import ROBOT_FRAME, TaskSpec
+
+log = logging.getLogger(__name__)
+# Re-aiming the eyes while holding pregrasp poses: the pregrasp is a free-space waypoint (contact
+# replay starts from the real pose), so a few mm and degrees are fine there.
+LOOSE_IK = IKOptions(pos_tol_m=3e-3, rot_tol_rad=math.radians(3.0), max_restarts=4)
+
+
+@dataclass
+class PhasePlan:
+    """A candidate for one phase: where to stand (None: stay), the arrival and pregrasp configurations."""
+
+    base_xyyaw: tuple[float, float, float] | None
+    q_arrive: np.ndarray
+    q_pregrasp: np.ndarray
+    node: int
+    visible_fraction: float = float("nan")
+
+
+@dataclass
+class AttemptResult:
+    success: bool
+    failure: str | None
+    reason: str
+    demo: Demo | None
+    steps: int
+    seconds: dict[str, float]
+    nav_steps: list[tuple[int, int, str]] = field(default_factory=list)  # (start, end, target object) per drive
+    marks: list[dict[str, tuple[int, int, int]]] = field(default_factory=list)  # per phase: side -> (start, mp_end, end)
+    tree: dict = field(default_factory=dict)
+
+
+class Attempt:
+    """Everything one attempt needs; :meth:`run` executes it once in ``backend``."""
+
+    def __init__(self, task: TaskSpec, source_demo: Demo, phases: tuple[source.PhaseSegments, ...], scene: SceneSpec,
+                 backend: SimBackend, kin: Kinematics, method: Method, config: GenerationConfig, rng: np.random.Generator,
+                 recorder=None, entity: str = "attempt") -> None:
+        self.task, self.phases, self.scene, self.backend = task, phases, scene, backend
+        self.source_q = np.concatenate([source_demo.obs.q, source_demo.final.q])  # (T + 1, n): rows of steps 0..T
+        self.spec = task.robot
+        self.kin, self.method, self.config, self.rng = kin, method, config, rng
+        self.tree = SearchTree(config.max_nodes_per_attempt, config.max_seconds_per_attempt, recorder, entity)
+        self.recorder = recorder
+        self.entity = entity
+        self.base_idx = self.spec.group_indices("base")
+        self.torso_idx = self.spec.group_indices("torso")
+        self.kinematic = KinematicFeasibility()
+        self.collision = CollisionFree()
+        self.reach = Reachability()
+        self.visibility = VisibilityManipulating(config.visibility_threshold)
+        self.timing = BimanualTiming()
+        self.nav_steps: list[tuple[int, int, str]] = []
+        self.marks: list[dict[str, tuple[int, int, int]]] = []
+
+    # ------------------------------------------------------------------ running
+    def run(self) -> AttemptResult:
+        backend = self.backend
+        backend.load_scene(self.scene)
+        self.checker = make_checker(self.task)
+        self.checker.reset(backend)
+        self.steps = StepRecorder(backend, self.spec)
+        self.world = CollisionWorld(self.spec, self.scene)
+        self.q_cmd = backend.joint_positions().copy()
+        self.grippers = [-1.0, -1.0]
+        try:
+            ok = self.solve_phase(0, parent=0)
+        except BudgetExceeded as exc:
+            self.tree.fail("timeout", len(self.phases), str(exc), 1 << 30)
+            ok = False
+        demo = self.steps.finish(success=True) if ok else None
+        failure = self.tree.failure
+        return AttemptResult(ok, None if ok else (failure.kind if failure else "timeout"),
+                             "" if ok else (failure.reason if failure else "no candidate"), demo, len(self.steps),
+                             dict(self.tree.seconds), list(self.nav_steps), list(self.marks), self.tree.summary())
+
+    def send(self, action: np.ndarray) -> None:
+        """Apply and record one control step (every simulated step is recorded)."""
+        with self.tree.timed("simulation"):
+            self.steps.record(action)
+            self.checker.update(self.backend)
+
+    def send_q(self, qs: np.ndarray) -> None:
+        for q in np.atleast_2d(qs):
+            self.q_cmd = np.array(q, dtype=float)
+            self.send(self.spec.action_from_q(self.q_cmd, (self.grippers[0], self.grippers[1])))
+
+    # ------------------------------------------------------------------ the search over phases
+    def solve_phase(self, i: int, parent: int) -> bool:
+        if i == len(self.phases):
+            success, reason = self.checker.success(), self.checker.reason()
+            verdict = TaskSuccess().check(success, reason)
+            if not verdict:
+                self.tree.fail("task_not_satisfied", i, verdict.reason, len(self.steps))
+            return verdict.ok
+        phase = self.phases[i]
+        ok, reason = contact.held_objects_ok(self.backend, phase)
+        if not ok:
+            self.tree.fail("held_object_lost", i, reason, len(self.steps))
+            return False
+        self.sync_world()
+        node = self.tree.add(parent, "phase", {"phase": i, "type": phase.type})
+        for plan in self.phase_plans(i, node):
+            saved, saved_len = self.backend.save_state(), len(self.steps)
+            saved_q, saved_grippers = self.q_cmd.copy(), list(self.grippers)
+            saved_nav, saved_marks = list(self.nav_steps), list(self.marks)
+            saved_checker = copy.deepcopy(self.checker)
+            if self.execute(i, plan) and self.solve_phase(i + 1, plan.node):
+                return True
+            self.backend.restore_state(saved)
+            self.steps.truncate(saved_len)
+            self.q_cmd, self.grippers = saved_q, saved_grippers
+            self.nav_steps, self.marks = saved_nav, saved_marks
+            self.checker = saved_checker
+            self.sync_world()
+        return False
+
+    def sync_world(self) -> None:
+        """Planning world = simulator now: dynamic bodies where they are, held objects attached."""
+        for side in list(self.world.attached):
+            self.world.detach(side)
+        for body in self.scene.bodies:
+            if not body.is_static:
+                self.world.set_body_pose(body.name, self.backend.object_pose(body.name))
+        for side in ("left", "right"):
+            held = self.backend.held_object(side)
+            if held is not None:
+                T_world_eef = self.backend.link_pose(self.spec.arms[side].eef_frame)
+                self.world.attach(side, held, T_inv(T_world_eef) @ self.backend.object_pose(held))
+
+    # ------------------------------------------------------------------ candidates of one phase
+    def phase_targets(self, phase: source.PhaseSegments, q: np.ndarray) -> dict[str, np.ndarray]:
+        """World eef targets (K, 4, 4) of each acting arm, from the current reference frames."""
+        T_world_base = T_from_xyyaw(*q[self.base_idx])
+        return {side: source.transform_segment(seg, source.reference_pose(self.backend, seg, T_world_base))
+                for side, seg in phase.arms.items() if seg is not None and _acts(seg)}
+
+    def phase_plans(self, i: int, parent: int) -> Iterator[PhasePlan]:
+        phase = self.phases[i]
+        targets = self.phase_targets(phase, self.q_cmd)
+        if not targets:  # only holding arms: nothing to plan
+            yield PhasePlan(None, self.q_cmd.copy(), self.q_cmd.copy(), parent)
+            return
+        look_object = _look_object(phase)
+        look_point = self.look_point(look_object, targets)
+        side_targets = {s: [t[0]] + list(t[source.subsample_indices(len(t), self.config.contact_subsample)])
+                        for s, t in targets.items()}
+        # The gate: stay where we are if the arms already reach and the target is in view.
+        with self.tree.timed("arm_ik"):
+            stay = list(samplers.arm_ik_candidates(self.kin, self.world, self.q_cmd, side_targets, self.rng,
+                                                   with_torso=False, n_seeds=1,
+                                                   target_object=self.contact_object(phase)))
+        stay_q = next((c for c in stay if not isinstance(c, samplers.Rejection)), None)
+        if stay_q is not None:
+            frac = self.visible_fraction(stay_q, look_object)
+            verdict = self.visibility.check(frac) if self.method.has("visibility_manipulating") and look_object else None
+            node = self.tree.add(parent, "gate", {"visible": frac}, "ok" if verdict is None or verdict else "fail",
+                                 "" if verdict is None or verdict else verdict.reason)
+            if verdict is None or verdict:
+                yield PhasePlan(None, self.q_cmd.copy(), stay_q, node, frac)
+        if look_object is None:  # coordinated motion in the robot frame: the base does not move
+            if stay_q is None:
+                reason = stay[-1].reason if stay else "no IK"
+                self.tree.fail("arm_ik", i, reason, len(self.steps))
+            return
+        yield from self.navigation_plans(i, parent, side_targets, look_point, look_object)
+
+    def navigation_plans(self, i: int, parent: int, side_targets: dict[str, list[np.ndarray]], look_point: np.ndarray,
+                         look_object: str) -> Iterator[PhasePlan]:
+        cfg = self.config
+        flat_targets = [(s, T) for s, ts in side_targets.items() for T in ts]
+        yielded, last_reason = 0, "no torso pose aims the eyes at the target"
+        with self.tree.timed("base_sampling"):
+            stream = samplers.base_pose_candidates(self.spec, self.kin, self.world, flat_targets, look_point, self.rng,
+                                                   n=cfg.base_candidates, q_current=self.q_cmd, backend=self.backend,
+                                                   object_name=look_object, n_points=cfg.visibility_points)
+            candidates = []
+            for c in stream:
+                if isinstance(c, samplers.Rejection):
+                    self.tree.rejections[c.stage] += 1
+                    continue
+                candidates.append(c)
+                if len(candidates) >= cfg.base_ik_top_k:
+                    break
+        candidates = self.source_relative_bases(i) + candidates
+        if self.recorder is not None and candidates:
+            self.recorder.log_points(f"{self.entity}/phase{i}/candidate_bases",
+                                     np.array([[c.x, c.y, 0.02] for c in candidates]), radius=0.03)
+        if not candidates:
+            self.tree.fail("base_sampling", i, f"all {cfg.base_candidates} base candidates rejected "
+                                               f"({dict(self.tree.rejections)})", len(self.steps))
+            return
+        target_object = self.contact_object(self.phases[i])
+        hold_vis = self.method.has("visibility_manipulating")
+        for cand in candidates:
+            bnode = self.tree.add(parent, "base", {"xyyaw": [cand.x, cand.y, cand.yaw], "score": float(cand.score)})
+            # Seed: the source's torso and acting arms at its pregrasp (human-like), holding arms as they are.
+            q_base = self.source_pregrasp_q(i).copy()
+            q_base[self.base_idx] = [cand.x, cand.y, cand.yaw]
+            for side in ("left", "right"):
+                if side not in side_targets:
+                    idx = self.spec.group_indices(f"{side}_arm")
+                    q_base[idx] = self.q_cmd[idx]
+            # Arm and torso IK for the pregrasp and the sampled contact poses ...
+            with self.tree.timed("arm_ik"):
+                arms = list(samplers.arm_ik_candidates(self.kin, self.world, q_base, side_targets, self.rng,
+                                                       with_torso=True, n_seeds=cfg.arm_ik_candidates,
+                                                       target_object=target_object))
+            for q_pre in arms:
+                if isinstance(q_pre, samplers.Rejection):
+                    self.tree.add(bnode, "arm_ik", {}, "fail", q_pre.reason)
+                    last_reason = q_pre.reason
+                    continue
+                anode = self.tree.add(bnode, "arm_ik", {"torso": [float(v) for v in q_pre[self.torso_idx]]})
+                # ... then the eyes: keep that torso if the target is in view, else re-aim it with a
+                # look-at solve that holds the pregrasp poses, and re-check the contact poses from there.
+                for q_eyes in self.eyes_candidates(q_pre, look_point, side_targets, target_object):
+                    frac = self.visible_fraction(q_eyes, look_object)
+                    verdict = self.visibility.check(frac) if hold_vis else None
+                    tnode = self.tree.add(anode, "torso", {"visible": frac, "torso": [float(v) for v in
+                                                                                        q_eyes[self.torso_idx]]},
+                                          "ok" if verdict is None or verdict else "fail",
+                                          "" if verdict is None or verdict else verdict.reason)
+                    if verdict is not None and not verdict:
+                        last_reason = verdict.reason
+                        continue
+                    yielded += 1
+                    yield PhasePlan((cand.x, cand.y, cand.yaw), q_eyes, q_eyes, tnode, frac)
+                    break
+        if yielded == 0:
+            self.tree.fail("base_ik", i, f"no arm IK with the target in view from {len(candidates)} ranked base poses "
+                                         f"(last: {last_reason})", len(self.steps))
+
+    def source_pregrasp_q(self, i: int) -> np.ndarray:
+        """The source demo's configuration at the pregrasp moment of phase ``i``."""
+        steps = [seg.mp_end_step for seg in self.phases[i].arms.values() if seg is not None and _acts(seg)]
+        return self.source_q[min(min(steps), len(self.source_q) - 1)]
+
+    def source_relative_bases(self, i: int) -> list[samplers.BaseCandidate]:
+        """Where the source stood relative to the phase's object, moved with the object (and a few
+        perturbations of it): the operator's choice is usually a good one, so it is tried first."""
+        seg = next((s for s in self.phases[i].arms.values() if s is not None and _acts(s)), None)
+        if seg is None or seg.object_ref == ROBOT_FRAME:
+            return []
+        T_ref_new = source.effective_reference(seg, source.reference_pose(self.backend, seg))
+        x, y, yaw = self.source_pregrasp_q(i)[self.base_idx]
+        T_base_src = T_from_xyyaw(x, y, yaw)
+        T_base_new = T_ref_new @ T_inv(seg.T_world_ref_src) @ T_base_src
+        x0, y0, yaw0 = T_base_new[0, 3], T_base_new[1, 3], math.atan2(T_base_new[1, 0], T_base_new[0, 0])
+        out = []
+        for k in range(4):
+            dx, dy, dyaw = (0.0, 0.0, 0.0) if k == 0 else (*self.rng.normal(0.0, 0.05, 2), self.rng.normal(0.0, 0.1))
+            if not self.world.base_footprint_in_collision(x0 + dx, y0 + dy, yaw0 + dyaw):
+                out.append(samplers.BaseCandidate(x0 + dx, y0 + dy, yaw0 + dyaw, float("inf"), float("nan"), float("nan")))
+        return out
+
+    def eyes_candidates(self, q_pre: np.ndarray, look_point: np.ndarray, side_targets: dict[str, list[np.ndarray]],
+                        target_object: str | None) -> Iterator[np.ndarray]:
+        """``q_pre`` itself, then torso re-aims from look-at solves that keep the pregrasp poses."""
+        yield q_pre
+        hold = {side: ts[0] for side, ts in side_targets.items()}
+        with self.tree.timed("arm_ik"):
+            torsos = [q for q in samplers.torso_candidates(self.kin, q_pre, look_point, self.rng,
+                                                          self.config.torso_candidates, hold=hold, options=LOOSE_IK)
+                      if not isinstance(q, samplers.Rejection)]
+        for q_torso in torsos:
+            with self.tree.timed("arm_ik"):
+                again = next((q for q in samplers.arm_ik_candidates(self.kin, self.world, q_torso, side_targets, self.rng,
+                                                                    with_torso=False, n_seeds=1,
+                                                                    target_object=target_object)
+                              if not isinstance(q, samplers.Rejection)), None)
+            if again is not None:
+                yield again
+
+    def contact_object(self, phase: source.PhaseSegments) -> str | None:
+        """The body the grippers touch on purpose in this phase (allowed to collide at contact poses)."""
+        for seg in phase.arms.values():
+            if seg is not None and _acts(seg):
+                return seg.attached_obj or (seg.object_ref if seg.object_ref != ROBOT_FRAME else None)
+        return None
+
+    def look_point(self, obj: str | None, targets: dict[str, np.ndarray]) -> np.ndarray:
+        if obj is not None:
+            return self.backend.object_pose(obj)[:3, 3] + np.array([0.0, 0.0, 0.03])
+        return np.mean([t[0][:3, 3] for t in targets.values()], axis=0)
+
+    def visible_fraction(self, q: np.ndarray, obj: str | None) -> float:
+        """Hard visibility at ``q``: fraction of the target's sample points seen by the eyes (ray cast)."""
+        if obj is None:
+            return 1.0
+        cam = self.spec.cameras[self.spec.head_camera]
+        points_body = visibility.object_surface_points(self.scene.body(obj), self.config.visibility_points,
+                                                       np.random.default_rng(0))
+        T_obj = self.backend.object_pose(obj)
+        points = points_body @ T_obj[:3, :3].T + T_obj[:3, 3]
+        with self.backend.state_saver():
+            self.backend.set_robot_q(q)
+            T_cam = self.backend.link_pose(cam.frame)
+            return float(visibility.visible_fraction(self.backend, cam, T_cam, points, self.backend.object_id(obj)))
+
+    # ------------------------------------------------------------------ execution of one plan
+    def execute(self, i: int, plan: PhasePlan) -> bool:
+        phase = self.phases[i]
+        phase_start = len(self.steps)
+        if plan.base_xyyaw is not None and not self.drive(i, plan):
+            return False
+        if not self.move_arms(i, plan):
+            return False
+        return self.contact(i, phase, phase_start)
+
+    def drive(self, i: int, plan: PhasePlan) -> bool:
+        cfg = self.config
+        node = self.tree.add(plan.node, "base_plan", {"goal": list(plan.base_xyyaw)})
+        start = tuple(float(v) for v in self.q_cmd[self.base_idx])
+        is_valid = motion.base_validity(self.world, self.q_cmd, self.base_idx)
+        with self.tree.timed("base_planning"):
+            result = motion.plan_base(is_valid, start, plan.base_xyyaw, self.room_bounds(), cfg.base_plan_time_s,
+                                      int(self.rng.integers(1 << 31)))
+        if not result.success:
+            self.tree.set_outcome(node, "fail", result.reason)
+            self.tree.fail("base_plan", i, result.reason, len(self.steps))
+            return False
+        vel = self.spec.velocity_limits()[self.base_idx]
+        path = motion.time_parametrize(result.path, vel, self.backend.control_dt, cfg.drive_speed, yaw_index=2)[1:]
+        if self.recorder is not None:
+            self.recorder.log_path(f"{self.entity}/phase{i}/base_path",
+                                   np.column_stack([result.path[:, :2], np.full(len(result.path), 0.02)]))
+        qs = np.repeat(self.q_cmd[None], len(path), axis=0)
+        qs[:, self.base_idx] = path
+        look_object = _look_object(self.phases[i])
+        if self.method.has("visibility_navigating") and look_object is not None:
+            qs = self.look_along(qs, self.backend.object_pose(look_object)[:3, 3])
+        start_step = len(self.steps)
+        self.send_q(qs)
+        self.nav_steps.append((start_step, len(self.steps), look_object or ""))
+        # Settle the torso on the candidate's eyes pose.
+        q_arrive = self.q_cmd.copy()
+        q_arrive[self.torso_idx] = plan.q_arrive[self.torso_idx]
+        self.send_q(motion.time_parametrize(np.stack([self.q_cmd, q_arrive]), self.spec.velocity_limits(),
+                                            self.backend.control_dt, cfg.arm_speed)[1:])
+        return True
+
+    def look_along(self, qs: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """Soft visibility: the torso aims the eyes at ``point`` at every waypoint, rate-limited."""
+        out = qs.copy()
+        q_prev = qs[0].copy()
+        max_step = 0.8 * self.spec.velocity_limits()[self.torso_idx] * self.backend.control_dt
+        lo, hi = self.spec.limits(self.spec.joint_groups["torso"])
+        for k in range(len(qs)):
+            q = qs[k].copy()
+            q[self.torso_idx] = q_prev[self.torso_idx]
+            result = self.kin.solve_look_at(point, q, self.rng)
+            if result.success or result.rot_err_rad < math.radians(15):
+                step = np.clip(result.q[self.torso_idx] - q_prev[self.torso_idx], -max_step, max_step)
+                q[self.torso_idx] = np.clip(q_prev[self.torso_idx] + step, lo, hi)
+            out[k] = q
+            q_prev = q
+        return out
+
+    def gripper_map(self) -> dict[str, float]:
+        return {"left": self.grippers[0], "right": self.grippers[1]}
+
+    def move_arms(self, i: int, plan: PhasePlan) -> bool:
+        cfg = self.config
+        self.q_arm_mp_start = self.q_cmd.copy()
+        moving = np.flatnonzero(np.abs(plan.q_pregrasp - self.q_cmd) > 1e-9)
+        if moving.size == 0:
+            return True
+        verdict = self.kinematic.check(self.spec, plan.q_pregrasp)
+        if not verdict:
+            self.tree.fail("arm_other", i, verdict.reason, len(self.steps))
+            return False
+        node = self.tree.add(plan.node, "arm_plan", {"joints": int(moving.size)})
+        lo, hi = self.spec.limits()
+        is_valid = motion.joint_validity(self.world, self.q_cmd, moving)
+        with self.tree.timed("arm_planning"):
+            result = motion.plan_joints(is_valid, self.q_cmd[moving], plan.q_pregrasp[moving], lo[moving], hi[moving],
+                                        cfg.arm_plan_time_s, int(self.rng.integers(1 << 31)))
+        if not result.success:
+            self.tree.set_outcome(node, "fail", result.reason)
+            self.tree.fail(result.failure or "arm_plan", i, result.reason, len(self.steps))
+            return False
+        path = motion.time_parametrize(result.path, self.spec.velocity_limits()[moving], self.backend.control_dt,
+                                       cfg.arm_speed)[1:]
+        qs = np.repeat(self.q_cmd[None], len(path), axis=0)
+        qs[:, moving] = path
+        self.send_q(qs)
+        return True
+
+    def contact(self, i: int, phase: source.PhaseSegments, phase_start: int) -> bool:
+        targets = self.phase_targets(phase, self.q_cmd)
+        node = self.tree.add(self.tree.graph.number_of_nodes() - 1, "execute", {"phase": i})
+        contact_start = len(self.steps)
+        verdict = self.timing.check({s: contact_start for s in targets})
+        if not verdict:
+            self.tree.fail("execution", i, verdict.reason, len(self.steps))
+            return False
+        grippers = {s: seg.gripper_cmd for s, seg in phase.arms.items() if seg is not None and s in targets}
+        if targets:
+            result = contact.track_contact(self.backend, self.kin, self.spec, self.q_cmd, targets, grippers, self.send,
+                                           hold_grippers=self.gripper_map())
+            self.q_cmd = result.q_cmd_final
+            self.grippers = [result.gripper_final.get(s, g) for s, g in zip(("left", "right"), self.grippers)]
+            if not result.success:
+                self.tree.set_outcome(node, "fail", result.reason)
+                self.tree.fail("execution", i, result.reason, len(self.steps))
+                return False
+        contact_end = len(self.steps)
+        self.marks.append({s: (phase_start, contact_start, contact_end) for s in targets} |
+                          {s: (phase_start, contact_end, contact_end) for s, seg in phase.arms.items()
+                           if seg is not None and s not in targets})
+        if self.method.has("retraction"):
+            for side, seg in phase.arms.items():
+                if seg is None or seg.retract_type == "no_retract":
+                    continue
+                r = contact.retract(self.backend, self.kin, self.spec, self.q_cmd, seg.retract_type, side,
+                                    self.q_arm_mp_start, self.send, world=self.world, grippers=self.gripper_map(),
+                                    rng=self.rng, speed=self.config.arm_speed)
+                self.q_cmd = r.q_cmd_final
+                self.tree.add(node, "retract", {"side": side, "type": seg.retract_type},
+                              "ok" if r.success else "fail", r.reason)
+        return True
+
+    def room_bounds(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        floors = [b for b in self.scene.bodies if b.kind == "floor"]
+        if not floors:
+            return ((-10.0, 10.0), (-10.0, 10.0))
+        f = floors[0]
+        hx, hy = f.params["size"][0] / 2, f.params["size"][1] / 2
+        x, y = f.T_world_body[0, 3], f.T_world_body[1, 3]
+        return ((x - hx, x + hx), (y - hy, y + hy))
+
+
+def _acts(seg: source.ArmSegment) -> bool:
+    """An arm acts in a phase unless it only holds its object (no contact segment)."""
+    return seg.term_step > seg.mp_end_step
+
+
+def _look_object(phase: source.PhaseSegments) -> str | None:
+    """The object the eyes should see in a phase: the first acting arm's reference object."""
+    for seg in phase.arms.values():
+        if seg is not None and _acts(seg) and seg.object_ref != ROBOT_FRAME:
+            return seg.object_ref
+    return None

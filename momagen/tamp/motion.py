@@ -1,0 +1,313 @@
+"""Motion planning with OMPL: the base in SE(2), arms (and torso) in joint space, and time laws.
+
+Planners receive a validity function, never the simulator or the collision world (the two
+factories :func:`base_validity` and :func:`joint_validity` build such functions from a
+:class:`~momagen.collision.CollisionWorld`). Every planner first tries the straight segment from
+start to goal, checked at the planning resolution (the common case, and deterministic), and only
+then runs OMPL's RRTConnect followed by OMPL's rope shortcut (``PathSimplifier.ropeShortcutPath``:
+deterministic, and on the apartment base problem 3-10x cheaper than ``simplifySolution``, which
+also overran its time budget by seconds there and is not repeatable when cut short).
+
+Units: base x, y in m and yaw in rad; joints in rad (or m for prismatic joints); times in s.
+
+Determinism: OMPL 2.0.1 exposes ``ou.RNG.setSeed``. It reseeds the generator from which every new
+OMPL ``RNG`` instance draws its seed, so calling it right before building a fresh
+:class:`og.SimpleSetup` and planner makes RRTConnect and the simplifier repeat exactly for the same
+inputs and seed (OMPL logs "random number generation already started" for every reseed after the
+first; that message is muted here). A run that hits its time limit is not repeatable, and planning
+from several threads at once shares the one seed generator.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from momagen.collision import CollisionWorld
+from momagen.geometry import wrap_angle
+
+FAILURES = ("base_plan", "arm_plan", "arm_other")
+LIMIT_TOL = 1e-3  # rad or m a start or goal may lie outside its joint limits (then clipped)
+
+ou.setLogLevel(ou.LogLevel.LOG_WARN)
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Outcome of a planning query.
+
+    ``path`` is (N, d) waypoints from the start to the goal, both included (empty (0, d) on
+    failure); linear interpolation between consecutive rows is valid at the planning resolution.
+    ``failure`` is one of :data:`FAILURES` on failure and None on success; ``reason`` is readable
+    ("direct", "rrtconnect", "start in collision", ...); ``time_s`` is the wall time spent.
+    """
+
+    success: bool
+    path: np.ndarray
+    reason: str
+    time_s: float
+    failure: str | None = None
+
+
+def interpolate_check(is_valid: Callable[[np.ndarray], bool], a: np.ndarray, b: np.ndarray, resolution: float,
+                      yaw_index: int | None = None) -> bool:
+    """Whether every point of the segment a -> b after ``a`` (``b`` included) is valid.
+
+    Points are spaced at most ``resolution`` apart in the Euclidean norm over all coordinates, so no
+    coordinate moves more than ``resolution`` between checks; they are visited coarse to fine
+    (``b``, the middle, the quarters, ...) to meet a collision early. With ``yaw_index`` that
+    coordinate is an angle and the segment turns the short way. ``a`` itself is assumed checked.
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    delta = b - a
+    if yaw_index is not None:
+        delta[yaw_index] = wrap_angle(delta[yaw_index])
+    n = max(1, math.ceil(float(np.linalg.norm(delta)) / resolution))
+    k = np.arange(1, n)
+    order = [n, *k[np.argsort(-(k & -k), kind="stable")].tolist()]  # then by lowest set bit: 1/2, 1/4, ...
+    return all(is_valid(a + (i / n) * delta) for i in order)
+
+
+def plan_base(is_valid_xyyaw: Callable[[float, float, float], bool], start_xyyaw: Sequence[float],
+              goal_xyyaw: Sequence[float], bounds_xy: tuple[tuple[float, float], tuple[float, float]],
+              time_limit_s: float = 2.0, rng_seed: int = 0, resolution_m: float = 0.02) -> PlanResult:
+    """Plan the base in SE(2) from ``start_xyyaw`` to ``goal_xyyaw`` (m, m, rad).
+
+    ``is_valid_xyyaw(x, y, yaw)`` is True where the robot (in its driving pose, holding what it
+    holds) is collision-free; ``bounds_xy`` = ((xmin, xmax), (ymin, ymax)) in m. Segments are
+    checked every ``resolution_m`` in the metric |dxy| + |dyaw| (one rad counts as one m, about the
+    reach of the retracted robot), so no check step moves more than ``resolution_m`` m or rad. The
+    path's yaw column is continuous from the start yaw (not wrapped); its last yaw equals the goal
+    yaw modulo 2 pi. Failures are all "base_plan".
+    """
+    t0 = time.perf_counter()
+    start, goal = _vector(start_xyyaw, 3, "start_xyyaw"), _vector(goal_xyyaw, 3, "goal_xyyaw")
+    lo, hi = np.array([bounds_xy[0][0], bounds_xy[1][0]], float), np.array([bounds_xy[0][1], bounds_xy[1][1]], float)
+
+    def valid(p: np.ndarray) -> bool:
+        return bool(is_valid_xyyaw(float(p[0]), float(p[1]), float(p[2])))
+
+    for name, p in (("start", start), ("goal", goal)):
+        if np.any(p[:2] < lo) or np.any(p[:2] > hi):
+            return _fail("base_plan", f"{name} ({p[0]:.3f}, {p[1]:.3f}) outside bounds {bounds_xy}", t0, 3)
+        if not valid(p):
+            return _fail("base_plan", f"{name} in collision", t0, 3)
+    if interpolate_check(valid, start, goal, resolution_m, yaw_index=2):
+        return _done(np.stack([start, goal]), "direct", t0, yaw_index=2)
+
+    space = ob.SE2StateSpace()
+    bounds = ob.RealVectorBounds(2)
+    for i in range(2):
+        bounds.setLow(i, float(lo[i]))
+        bounds.setHigh(i, float(hi[i]))
+    space.setBounds(bounds)
+    space.setSubspaceWeight(1, 1.0)
+
+    def to_state(s: ob.State, p: np.ndarray) -> None:
+        s.setXY(float(p[0]), float(p[1]))
+        s.setYaw(float(wrap_angle(p[2])))
+
+    def from_state(s: ob.State) -> np.ndarray:
+        return np.array([s.getX(), s.getY(), s.getYaw()])
+
+    path = _ompl_solve(space, to_state, from_state, valid, start, goal, time_limit_s, rng_seed, resolution_m)
+    if path is None:
+        return _fail("base_plan", f"no path found in {time_limit_s:.2f} s", t0, 3)
+    return _done(path, "rrtconnect", t0, yaw_index=2)
+
+
+def plan_joints(is_valid_q: Callable[[np.ndarray], bool], q_start: np.ndarray, q_goal: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray, time_limit_s: float = 1.0, rng_seed: int = 0, resolution_rad: float = 0.02,
+                try_direct: bool = True) -> PlanResult:
+    """Plan d joints (rad or m) from ``q_start`` to ``q_goal`` within [``lower``, ``upper``].
+
+    ``is_valid_q(q)`` takes the (d,) planned joints. Segments are checked every ``resolution_rad``
+    in the Euclidean joint norm (so no joint moves more than that between checks). An invalid or
+    out-of-limits start or goal fails with "arm_other", a failed search with "arm_plan".
+    ``try_direct=False`` skips the straight-segment shortcut (to exercise the planner).
+    """
+    t0 = time.perf_counter()
+    start, goal = _vector(q_start, None, "q_start"), _vector(q_goal, None, "q_goal")
+    d = start.size
+    lower, upper = _vector(lower, d, "lower"), _vector(upper, d, "upper")
+    if goal.size != d or np.any(lower > upper):
+        raise ValueError(f"q_goal {goal.shape}, lower and upper must match q_start {start.shape} with lower <= upper")
+
+    def valid(q: np.ndarray) -> bool:
+        return bool(is_valid_q(q))
+
+    for name, q in (("start", start), ("goal", goal)):
+        out = np.flatnonzero((q < lower - LIMIT_TOL) | (q > upper + LIMIT_TOL))
+        if out.size:
+            i = int(out[0])
+            return _fail("arm_other", f"{name} outside joint limits (joint {i}: {q[i]:.4f} not in "
+                         f"[{lower[i]:.4f}, {upper[i]:.4f}])", t0, d)
+        if not valid(q):
+            return _fail("arm_other", f"{name} in collision", t0, d)
+    if try_direct and interpolate_check(valid, start, goal, resolution_rad):
+        return _done(np.stack([start, goal]), "direct", t0)
+
+    space = ob.RealVectorStateSpace(d)
+    bounds = ob.RealVectorBounds(d)
+    for i in range(d):
+        bounds.setLow(i, float(lower[i]))
+        bounds.setHigh(i, float(max(upper[i], lower[i] + 1e-9)))
+    space.setBounds(bounds)
+
+    def to_state(s: ob.State, q: np.ndarray) -> None:
+        for i, v in enumerate(np.clip(q, lower, upper).tolist()):
+            s[i] = v
+
+    def from_state(s: ob.State) -> np.ndarray:
+        return np.array([s[i] for i in range(d)])
+
+    path = _ompl_solve(space, to_state, from_state, valid, start, goal, time_limit_s, rng_seed, resolution_rad)
+    if path is None:
+        return _fail("arm_plan", f"no path found in {time_limit_s:.2f} s", t0, d)
+    return _done(path, "rrtconnect", t0)
+
+
+def time_parametrize(path: np.ndarray, velocity_limits: np.ndarray, dt: float, speed_scale: float = 0.8,
+                     yaw_index: int | None = None, max_step: float | None = 0.01, ramp_s: float = 0.3) -> np.ndarray:
+    """Sample the piecewise-linear ``path`` (N, d) at the control period ``dt`` (s); returns (M, d).
+
+    Row 0 is ``path[0]`` and the last row ``path[-1]`` (executors skip row 0). Each segment is run
+    at the largest speed with every joint within its cap ``speed_scale * velocity_limits`` (rad/s
+    or m/s), lowered to ``max_step / dt`` so that no step exceeds ``max_step`` (None: no cap). A
+    path-speed factor rises from 0 to its peak over ``ramp_s`` with a cosine blend and falls back
+    to 0 at the end, so a joint's acceleration at start and stop is at most (pi / 2) cap / ramp_s;
+    short paths use a lower peak with the same bound. The motion does not stop at interior
+    waypoints; every waypoint lies within one step of a sample. With ``yaw_index`` that column is
+    unwrapped (each difference taken the short way) and the output is continuous, not wrapped.
+    """
+    path = np.array(path, dtype=float)
+    if path.ndim != 2 or path.shape[0] < 1:
+        raise ValueError(f"path must be (N, d) with N >= 1, got shape {path.shape}")
+    cap = speed_scale * _vector(velocity_limits, path.shape[1], "velocity_limits")
+    if dt <= 0 or np.any(cap <= 0):
+        raise ValueError("dt, speed_scale and every velocity limit must be positive")
+    if max_step is not None:
+        cap = np.minimum(cap, (1.0 - 1e-9) * max_step / dt)  # strictly below despite rounding
+    path = _unwrap(path, yaw_index)
+    steps = np.diff(path, axis=0)
+    path = path[np.concatenate([[True], np.any(np.abs(steps) > 1e-12, axis=1)])]
+    if len(path) == 1:
+        return path.copy()
+    knots = np.concatenate([[0.0], np.cumsum(np.max(np.abs(np.diff(path, axis=0)) / cap, axis=1))])
+    t = _nominal_time(knots[-1], ramp_s, dt)
+    out = np.column_stack([np.interp(t, knots, path[:, j]) for j in range(path.shape[1])])
+    out[0], out[-1] = path[0], path[-1]
+    return out
+
+
+def base_validity(world: CollisionWorld, q_template: np.ndarray, base_indices: np.ndarray) -> Callable[[float, float, float], bool]:
+    """``is_valid(x, y, yaw)``: the robot at ``q_template`` (full q, spec order) with the base joints
+    ``base_indices`` (x, y, yaw order) set, free of collision in ``world`` (held bodies included).
+
+    The world's "last query" configuration (used by ``detach`` without q) changes as it is called."""
+    q = np.array(q_template, dtype=float)
+    ix, iy, iyaw = (int(i) for i in base_indices)
+
+    def is_valid(x: float, y: float, yaw: float) -> bool:
+        q[ix], q[iy], q[iyaw] = x, y, yaw
+        return not world.in_collision(q)
+
+    return is_valid
+
+
+def joint_validity(world: CollisionWorld, q_template: np.ndarray, indices: np.ndarray) -> Callable[[np.ndarray], bool]:
+    """``is_valid(q_sub)``: the robot at ``q_template`` with joints ``indices`` set to ``q_sub``
+    (same order), free of collision in ``world``; the other joints stay fixed."""
+    q = np.array(q_template, dtype=float)
+    idx = np.asarray(indices, dtype=int)
+
+    def is_valid(q_sub: np.ndarray) -> bool:
+        q[idx] = q_sub
+        return not world.in_collision(q)
+
+    return is_valid
+
+
+def _ompl_solve(space: ob.StateSpace, to_state: Callable[[ob.State, np.ndarray], None],
+                from_state: Callable[[ob.State], np.ndarray], valid: Callable[[np.ndarray], bool], start: np.ndarray,
+                goal: np.ndarray, time_limit_s: float, seed: int, resolution: float) -> np.ndarray | None:
+    """RRTConnect, then the rope shortcut, in a fresh seeded SimpleSetup; waypoints (N, d) or None."""
+    _seed_ompl(seed)
+    setup = og.SimpleSetup(space)
+    setup.setStateValidityChecker(lambda s: valid(from_state(s)))
+    si = setup.getSpaceInformation()
+    si.setStateValidityCheckingResolution(resolution / space.getMaximumExtent())
+    a, b = space.allocState(), space.allocState()
+    to_state(a, start)
+    to_state(b, goal)
+    setup.setStartAndGoalStates(a, b)
+    setup.setPlanner(og.RRTConnect(si))
+    setup.solve(float(time_limit_s))
+    if not setup.haveExactSolutionPath():
+        return None
+    solution = setup.getSolutionPath()
+    setup.getPathSimplifier().ropeShortcutPath(solution)
+    path = np.array([from_state(solution.getState(i)) for i in range(solution.getStateCount())])
+    path[0], path[-1] = start, goal  # OMPL holds wrapped or clipped copies
+    return path
+
+
+def _seed_ompl(seed: int) -> None:
+    """Reseed OMPL's seed generator (it needs a seed > 0), muting its re-seeding complaint."""
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ou.RNG.setSeed(int(seed) % (2**31 - 1) + 1)
+    ou.setLogLevel(level)
+
+
+def _nominal_time(total: float, ramp_s: float, dt: float) -> np.ndarray:
+    """Nominal (full-speed) time at each control sample of a ramped run covering ``total`` s of it.
+
+    The speed factor p * (1 - cos(pi s / ramp)) / 2 rises over ``ramp`` s to the peak p <= 1, stays,
+    then falls symmetrically; short runs take p = sqrt(total / ramp_s), ramp = sqrt(total * ramp_s)."""
+    if ramp_s <= 0:
+        peak, ramp = 1.0, 0.0
+    elif total >= ramp_s:
+        peak, ramp = 1.0, ramp_s
+    else:
+        peak, ramp = math.sqrt(total / ramp_s), math.sqrt(total * ramp_s)
+    duration = total / peak + ramp
+    t = np.linspace(0.0, duration, max(1, math.ceil(duration / dt - 1e-9)) + 1)
+
+    def rise(s: np.ndarray) -> np.ndarray:
+        return peak * (0.5 * s - 0.5 * ramp / math.pi * np.sin(math.pi * s / ramp)) if ramp > 0 else peak * s
+
+    tau = np.where(t < ramp, rise(np.minimum(t, ramp)), peak * (ramp / 2 + t - ramp))
+    tau = np.where(t > duration - ramp, total - rise(np.clip(duration - t, 0.0, ramp)), tau)
+    return np.clip(tau, 0.0, total)
+
+
+def _unwrap(path: np.ndarray, yaw_index: int | None) -> np.ndarray:
+    """``path`` with column ``yaw_index`` made continuous from its first value (differences wrapped)."""
+    if yaw_index is None or len(path) < 2:
+        return path
+    path = path.copy()
+    path[1:, yaw_index] = path[0, yaw_index] + np.cumsum(wrap_angle(np.diff(path[:, yaw_index])))
+    return path
+
+
+def _vector(v: Sequence[float] | np.ndarray, size: int | None, name: str) -> np.ndarray:
+    a = np.array(v, dtype=float)
+    if a.ndim != 1 or (size is not None and a.size != size) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be a finite vector of length {size or 'd'}, got {np.shape(v)}")
+    return a
+
+
+def _fail(failure: str, reason: str, t0: float, d: int) -> PlanResult:
+    return PlanResult(False, np.zeros((0, d)), reason, time.perf_counter() - t0, failure)
+
+
+def _done(path: np.ndarray, reason: str, t0: float, yaw_index: int | None = None) -> PlanResult:
+    return PlanResult(True, _unwrap(path, yaw_index), reason, time.perf_counter() - t0, None)

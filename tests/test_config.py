@@ -1,0 +1,36 @@
+"""Generation config: defaults, strict YAML merge, clear errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from momagen.errors import SpecError
+from momagen.tamp.config import GenerationConfig, load_config
+
+
+def test_defaults_and_merge(tmp_path):
+    assert load_config(None) == GenerationConfig()
+    path = tmp_path / "gen.yaml"
+    path.write_text("base_candidates: 50\nvisibility_threshold: 1\n")
+    cfg = load_config(path, {"replay_check": False})
+    assert cfg.base_candidates == 50 and cfg.visibility_threshold == 1.0 and cfg.replay_check is False
+    assert GenerationConfig(**cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize("text, field, words", [
+    ("base_candidate: 5\n", "base_candidate", "valid ones are"),
+    ("base_candidates: many\n", "base_candidates", "expected a int"),
+    ("arm_speed: -1\n", "arm_speed", "non-negative"),
+    ("replay_check: 1\n", "replay_check", "expected a bool"),
+])
+def test_bad_config_names_the_field(tmp_path, text, field, words):
+    path = tmp_path / "gen.yaml"
+    path.write_text(text)
+    with pytest.raises(SpecError) as err:
+        load_config(path)
+    assert err.value.field == field and words in str(err.value) and str(path) in str(err.value)
+
+
+def test_missing_config_file(tmp_path):
+    with pytest.raises(SpecError, match="does not exist"):
+        load_config(tmp_path / "none.yaml")
