@@ -19,17 +19,17 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import imageio.v2 as imageio
 import numpy as np
 
 from momagen.cli import run
-from momagen.geometry import T_look_at, yaw_of
+from momagen.geometry import yaw_of
 from momagen.kinematics import Kinematics
 from momagen.rerun_log import Recorder
 from momagen.robot import RobotSpec, load_robot
 from momagen.scene import SceneSpec, load_scene
 from momagen.scripted import Grippers, IKFailed, T_world_side_grasp, actions_for, hold, joint_ramp, solve_or_raise
 from momagen.sim_backends import BackendConfig, SimBackend, available_backends, make_backend
+from momagen.video import SideBySideVideo
 
 log = logging.getLogger(__name__)
 DEMO_ROOM = Path(__file__).resolve().parent / "scenes" / "demo_room.yaml"
@@ -43,7 +43,7 @@ class Run:
     backend: SimBackend
     spec: RobotSpec
     recorder: Recorder | None
-    video: imageio.Writer | None
+    video: SideBySideVideo | None
     frame_every: int
     step: int = 0
     frames: int = 0
@@ -66,11 +66,7 @@ class Run:
         t0 = time.perf_counter()
         eyes = self.backend.render(self.spec.head_camera, 256, 256)
         if self.video is not None:
-            base = self.backend.link_pose(self.spec.base_link)
-            eye = base[:3, 3] + base[:3, :3] @ np.array([0.9, -2.0, 1.4])
-            third = self.backend.render_view(T_look_at(eye, base[:3, 3] + base[:3, :3] @ np.array([0.5, 0.0, 0.8])),
-                                             60.0, 384, 256)
-            self.video.append_data(np.concatenate([eyes.rgb, third.rgb], axis=1))
+            self.video.add(self.backend, eyes.rgb)
         if self.recorder:
             self.recorder.set_time("sim", self.step)
             self.recorder.log_link_poses({link: self.backend.link_pose(link) for link in self.recorder.robot_links})
@@ -159,8 +155,8 @@ def main() -> int:
         backend.load_scene(scene)
         recorder.log_scene(scene)
         recorder.log_robot_model(spec)
-        video = None if args.no_video else imageio.get_writer(
-            args.out / "demo.mp4", fps=round(1.0 / (backend.control_dt * args.frame_every)), macro_block_size=1)
+        video = None if args.no_video else SideBySideVideo(args.out / "demo.mp4",
+                                                           round(1.0 / (backend.control_dt * args.frame_every)))
         run_ = Run(backend, spec, recorder, video, args.frame_every)
         try:
             result = pick_cup(run_, Kinematics(spec), scene, np.random.default_rng(args.seed))

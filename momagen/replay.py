@@ -21,23 +21,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import imageio.v2 as imageio
 import numpy as np
 
 from momagen.cli import run
 from momagen.demo_io import Demo, load_demo, pose7, scene_from_data
 from momagen.errors import SpecError
-from momagen.geometry import T_look_at
 from momagen.predicates import make_checker
 from momagen.scene import SceneSpec
-from momagen.sim_backends import BackendConfig, SimBackend, make_backend
+from momagen.sim_backends import BackendConfig, make_backend
 from momagen.task import TaskSpec, load_task
+from momagen.video import SideBySideVideo
 
 log = logging.getLogger(__name__)
-EYES_PX = 256
-THIRD_PERSON_PX = (384, 256)
-T_base_third_eye = np.array([0.9, -2.0, 1.4])  # the third-person camera, in the base frame (m)
-T_base_third_target = np.array([0.5, 0.0, 0.8])
 
 
 @dataclass(frozen=True)
@@ -100,12 +95,6 @@ def backend_config_for(demo: Demo) -> BackendConfig:
     return BackendConfig.from_dict(dict(demo.attrs.get("backend_config") or {}), where=f"{demo.path}: backend_config")
 
 
-def _third_person(backend: SimBackend) -> np.ndarray:
-    T = backend.link_pose(backend.robot.base_link)
-    eye, target = T[:3, :3] @ T_base_third_eye + T[:3, 3], T[:3, :3] @ T_base_third_target + T[:3, 3]
-    return T_look_at(eye, target)
-
-
 def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, video: str | Path | None = None,
                 config: BackendConfig | None = None, frame_every: int = 2) -> ReplayResult:
     """Replay ``demo`` open loop in a new backend and evaluate ``task``'s success predicate."""
@@ -123,9 +112,7 @@ def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, vid
             backend.set_robot_q(q0)
         checker.reset(backend)
         if video is not None:
-            Path(video).parent.mkdir(parents=True, exist_ok=True)
-            writer = imageio.get_writer(str(video), fps=max(1, round(config.control_hz / frame_every)),
-                                        macro_block_size=1)
+            writer = SideBySideVideo(video, round(config.control_hz / frame_every))
         recorded = [demo.obs.object_poses[n][:, :3] for n in names]
         final_rec = [demo.final.object_poses[n][0, :3] for n in names]
         worst, worst_step = (np.nan if not names else 0.0), -1
@@ -139,9 +126,7 @@ def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, vid
                     if d > worst:
                         worst, worst_step = d, t + 1
                 if writer is not None and (t + 1) % frame_every == 0:
-                    eyes = backend.render(task.robot.head_camera, EYES_PX, EYES_PX).rgb
-                    third = backend.render_view(_third_person(backend), 60.0, *THIRD_PERSON_PX).rgb
-                    writer.append_data(np.concatenate([eyes, third], axis=1))
+                    writer.add(backend)
         finally:
             if writer is not None:
                 writer.close()
