@@ -16,7 +16,6 @@ from momagen.geometry import T_from_xyyaw, make_T, pose_error, wrap_angle
 from momagen.kinematics import Kinematics
 from momagen.scene import BodySpec, SceneSpec, Shape
 from momagen.sim_backends import make_backend
-from momagen.task import load_task
 from momagen.tamp.samplers import (
     BaseCandidate,
     GateResult,
@@ -28,6 +27,7 @@ from momagen.tamp.samplers import (
     torso_candidates,
 )
 from momagen.tamp.visibility import gaze_angles, make_visibility_fn, object_surface_points
+from momagen.task import load_task
 
 BASE_STAGES = {"base_footprint", "base_reach", "base_visibility"}
 ARM_STAGES = {"arm_ik", "arm_collision", "contact_ik", "contact_collision"}
@@ -126,24 +126,33 @@ def test_base_candidates_are_free_within_reach_in_heading_range_and_sorted(spec,
     np.testing.assert_allclose(sim.joint_positions(), sim.save_state().q)  # the state saver restored the robot
 
 
-def test_base_sampling_beats_a_uniform_ring(spec, kin, world, reach, poses, look):
-    """More of the targeted samples survive the cheap tests than of the paper's ring (0-1.5 m, yaw to face)."""
+def _reaches(spec, kin, world, poses, look, xyyaw, rng) -> bool:
+    """Whether a torso look-at and a collision-free arm IK through the contact poses exist from a base pose."""
+    q = spec.keyframe_q("canonical", xyyaw)
+    for q_torso in torso_candidates(kin, q, look, rng, 1):
+        if not isinstance(q_torso, Rejection):
+            return any(not isinstance(a, Rejection) for a in arm_ik_candidates(kin, world, q_torso, {"left": poses}, rng, True,
+                                                                              2, target_object="cup"))
+    return False
+
+
+def test_base_sampling_beats_the_papers_uniform_ring(spec, kin, world, reach, poses, look):
+    """Of 200 draws each, more of ours end in an arm IK solution than of the paper's ring (distance
+    uniform in [0, 1.5] m, yaw so that the target lies in the workspace heading range)."""
     targets = [("left", T) for T in poses]
-    cands, _ = _split(list(base_pose_candidates(spec, kin, world, targets, look, np.random.default_rng(1), n=300,
-                                                reach=reach)))
-    rng = np.random.default_rng(1)
+    ours = [(c.x, c.y, c.yaw) for c in base_pose_candidates(spec, kin, world, targets, look, np.random.default_rng(0),
+                                                             n=200, reach=reach) if isinstance(c, BaseCandidate)]
+    rng = np.random.default_rng(0)
     anchor = np.mean([T[:3, 3] for T in poses], axis=0)
-    ok = 0
-    for _ in range(300):
+    ring = []
+    for _ in range(200):
         d, psi = rng.uniform(0.0, 1.5), rng.uniform(-math.pi, math.pi)
-        x, y = anchor[0] - d * math.cos(psi), anchor[1] - d * math.sin(psi)
-        yaw = psi + rng.uniform(*spec.arm_workspace_heading_rad)
-        if world.base_footprint_in_collision(x, y, yaw):
-            continue
-        T_world_base = T_from_xyyaw(x, y, yaw)
-        p_base = np.array([(np.linalg.inv(T_world_base) @ np.append(T[:3, 3], 1.0))[:3] for T in poses])
-        ok += reach.margins(["left"] * len(poses), p_base).max() >= 0.02
-    assert len(cands) > 1.3 * ok
+        xyyaw = (anchor[0] - d * math.cos(psi), anchor[1] - d * math.sin(psi), psi + rng.uniform(*spec.arm_workspace_heading_rad))
+        if not world.base_footprint_in_collision(*xyyaw):
+            ring.append(xyyaw)
+    solved_ours = sum(_reaches(spec, kin, world, poses, look, c, np.random.default_rng(0)) for c in ours)
+    solved_ring = sum(_reaches(spec, kin, world, poses, look, c, np.random.default_rng(0)) for c in ring)
+    assert solved_ours > 1.5 * solved_ring, (solved_ours, solved_ring)
 
 
 def test_fenced_target_yields_only_rejections(spec, kin, reach, poses, look):

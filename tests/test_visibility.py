@@ -17,7 +17,6 @@ from momagen.kinematics import Kinematics
 from momagen.robot import load_robot
 from momagen.scene import BodySpec, SceneSpec, Shape
 from momagen.sim_backends import make_backend
-from momagen.task import load_task
 from momagen.tamp.visibility import (
     GazeConfig,
     gaze_angles,
@@ -35,6 +34,7 @@ from momagen.tamp.visibility import (
     visible_fraction,
     visible_mask,
 )
+from momagen.task import load_task
 
 W = H = 128
 TARGET_XYZ = (1.5, 0.0, 1.0)

@@ -165,6 +165,8 @@ class PyBulletBackend(SimBackend):
         self._scene_token = next(_SCENE_TOKENS)
         self._step_count = 0
         self.set_robot_q(self.robot.keyframe_q(scene.robot_keyframe, scene.robot_base_xyyaw))
+        # Ray casts right after loading miss parts of bodies until the broadphase has run once.
+        p.performCollisionDetection(physicsClientId=self.client)
 
     def _load_robot(self) -> None:
         cid, spec, cfg = self.client, self.robot, self.config

@@ -30,8 +30,12 @@ class GenerationConfig:
     """Arm IK solutions tried per torso candidate."""
     contact_subsample: int = 5
     """Transformed contact poses checked by IK besides the pregrasp."""
-    visibility_threshold: float = 0.3
-    """Hard visibility: fraction of the target's sample points visible from the eyes at arrival."""
+    visibility_threshold: float = 0.15
+    """Hard visibility: fraction of the target's surface sample points in the eyes frustum and
+    unoccluded at arrival (a large target such as a sink is never fully in view up close)."""
+    plans_per_phase: int = 3
+    """Candidate plans of one phase that are executed before the search backs up to the previous
+    phase (each execution costs simulation time; IK and planning failures do not count)."""
     visibility_points: int = 48
     """Points sampled on the target's surface for ray-cast visibility."""
     base_plan_time_s: float = 2.0

@@ -57,9 +57,15 @@ class KinematicFeasibility:
     hard = True
     tolerance: float = 1e-6
 
-    def check(self, spec: RobotSpec, q: np.ndarray) -> Verdict:
+    def check(self, spec: RobotSpec, q: np.ndarray, indices: np.ndarray | None = None) -> Verdict:
+        """``indices``: the joints to check (default all), e.g. those a motion commands."""
         lo, hi = spec.limits()
-        bad = np.flatnonzero((q < lo - self.tolerance) | (q > hi + self.tolerance))
+        mask = (q < lo - self.tolerance) | (q > hi + self.tolerance)
+        if indices is not None:
+            keep = np.zeros_like(mask)
+            keep[indices] = True
+            mask &= keep
+        bad = np.flatnonzero(mask)
         if bad.size:
             j = spec.joint_names[bad[0]]
             return Verdict(False, f"joint {j} at {q[bad[0]]:.3f} outside [{lo[bad[0]]:.3f}, {hi[bad[0]]:.3f}]")

@@ -46,9 +46,10 @@ from momagen.tamp.tree import BudgetExceeded, SearchTree
 from momagen.task import ROBOT_FRAME, TaskSpec
 
 log = logging.getLogger(__name__)
-# Re-aiming the eyes while holding pregrasp poses: the pregrasp is a free-space waypoint (contact
-# replay starts from the real pose), so a few mm and degrees are fine there.
-LOOSE_IK = IKOptions(pos_tol_m=3e-3, rot_tol_rad=math.radians(3.0), max_restarts=4)
+# Feasibility IK of the pregrasp and the sampled contact poses: the pregrasp is a free-space
+# waypoint and contact replay tracks the real targets step by step (failing beyond 3 cm / 15 deg),
+# so a few mm and degrees are enough to certify reachability here.
+LOOSE_IK = IKOptions(pos_tol_m=6e-3, rot_tol_rad=math.radians(4.0), max_restarts=4)
 
 
 @dataclass
@@ -90,6 +91,9 @@ class Attempt:
         self.entity = entity
         self.base_idx = self.spec.group_indices("base")
         self.torso_idx = self.spec.group_indices("torso")
+        # Joints the action commands by position (gripper fingers follow the gripper command instead).
+        self.commanded = np.concatenate([self.spec.group_indices(g) for g, _ in self.spec.action_layout
+                                         if not g.endswith("gripper")])
         self.kinematic = KinematicFeasibility()
         self.collision = CollisionFree()
         self.reach = Reachability()
@@ -111,7 +115,9 @@ class Attempt:
         try:
             ok = self.solve_phase(0, parent=0)
         except BudgetExceeded as exc:
-            self.tree.fail("timeout", len(self.phases), str(exc), 1 << 30)
+            last = self.tree.failure
+            detail = f"; furthest failure: {last.kind} in phase {last.phase}: {last.reason}" if last else ""
+            self.tree.fail("timeout", len(self.phases), f"{exc}{detail}", 1 << 30)
             ok = False
         demo = self.steps.finish(success=True) if ok else None
         failure = self.tree.failure
@@ -145,7 +151,9 @@ class Attempt:
             return False
         self.sync_world()
         node = self.tree.add(parent, "phase", {"phase": i, "type": phase.type})
-        for plan in self.phase_plans(i, node):
+        for executed, plan in enumerate(self.phase_plans(i, node)):
+            if executed >= self.config.plans_per_phase:
+                break
             saved, saved_len = self.backend.save_state(), len(self.steps)
             saved_q, saved_grippers = self.q_cmd.copy(), list(self.grippers)
             saved_nav, saved_marks = list(self.nav_steps), list(self.marks)
@@ -194,10 +202,10 @@ class Attempt:
         with self.tree.timed("arm_ik"):
             stay = list(samplers.arm_ik_candidates(self.kin, self.world, self.q_cmd, side_targets, self.rng,
                                                    with_torso=False, n_seeds=1,
-                                                   target_object=self.contact_object(phase)))
+                                                   target_object=self.contact_object(phase), options=LOOSE_IK))
         stay_q = next((c for c in stay if not isinstance(c, samplers.Rejection)), None)
         if stay_q is not None:
-            frac = self.visible_fraction(stay_q, look_object)
+            frac = self.visible_fraction(self.q_cmd, look_object)  # arms as they are now: the arrival pose
             verdict = self.visibility.check(frac) if self.method.has("visibility_manipulating") and look_object else None
             node = self.tree.add(parent, "gate", {"visible": frac}, "ok" if verdict is None or verdict else "fail",
                                  "" if verdict is None or verdict else verdict.reason)
@@ -250,27 +258,27 @@ class Attempt:
             with self.tree.timed("arm_ik"):
                 arms = list(samplers.arm_ik_candidates(self.kin, self.world, q_base, side_targets, self.rng,
                                                        with_torso=True, n_seeds=cfg.arm_ik_candidates,
-                                                       target_object=target_object))
+                                                       target_object=target_object, options=LOOSE_IK))
             for q_pre in arms:
                 if isinstance(q_pre, samplers.Rejection):
                     self.tree.add(bnode, "arm_ik", {}, "fail", q_pre.reason)
                     last_reason = q_pre.reason
                     continue
                 anode = self.tree.add(bnode, "arm_ik", {"torso": [float(v) for v in q_pre[self.torso_idx]]})
-                # ... then the eyes: keep that torso if the target is in view, else re-aim it with a
-                # look-at solve that holds the pregrasp poses, and re-check the contact poses from there.
-                for q_eyes in self.eyes_candidates(q_pre, look_point, side_targets, target_object):
-                    frac = self.visible_fraction(q_eyes, look_object)
+                # ... then the eyes at the arrival pose (new base, arms as they are now): the pregrasp's
+                # torso if the target is in view from there, else torsos that aim the eyes at it.
+                for q_arrive in self.arrival_candidates(q_pre, look_point):
+                    frac = self.visible_fraction(q_arrive, look_object)
                     verdict = self.visibility.check(frac) if hold_vis else None
                     tnode = self.tree.add(anode, "torso", {"visible": frac, "torso": [float(v) for v in
-                                                                                        q_eyes[self.torso_idx]]},
+                                                                                        q_arrive[self.torso_idx]]},
                                           "ok" if verdict is None or verdict else "fail",
                                           "" if verdict is None or verdict else verdict.reason)
                     if verdict is not None and not verdict:
                         last_reason = verdict.reason
                         continue
                     yielded += 1
-                    yield PhasePlan((cand.x, cand.y, cand.yaw), q_eyes, q_eyes, tnode, frac)
+                    yield PhasePlan((cand.x, cand.y, cand.yaw), q_arrive, q_pre, tnode, frac)
                     break
         if yielded == 0:
             self.tree.fail("base_ik", i, f"no arm IK with the target in view from {len(candidates)} ranked base poses "
@@ -299,23 +307,18 @@ class Attempt:
                 out.append(samplers.BaseCandidate(x0 + dx, y0 + dy, yaw0 + dyaw, float("inf"), float("nan"), float("nan")))
         return out
 
-    def eyes_candidates(self, q_pre: np.ndarray, look_point: np.ndarray, side_targets: dict[str, list[np.ndarray]],
-                        target_object: str | None) -> Iterator[np.ndarray]:
-        """``q_pre`` itself, then torso re-aims from look-at solves that keep the pregrasp poses."""
-        yield q_pre
-        hold = {side: ts[0] for side, ts in side_targets.items()}
+    def arrival_candidates(self, q_pre: np.ndarray, look_point: np.ndarray) -> Iterator[np.ndarray]:
+        """Arrival configurations: base and torso of ``q_pre`` with the arms as they are now, then
+        the same with torsos from look-at solves that aim the eyes at ``look_point``."""
+        q_arrive = self.q_cmd.copy()
+        q_arrive[self.base_idx] = q_pre[self.base_idx]
+        q_arrive[self.torso_idx] = q_pre[self.torso_idx]
+        yield q_arrive
         with self.tree.timed("arm_ik"):
-            torsos = [q for q in samplers.torso_candidates(self.kin, q_pre, look_point, self.rng,
-                                                          self.config.torso_candidates, hold=hold, options=LOOSE_IK)
-                      if not isinstance(q, samplers.Rejection)]
-        for q_torso in torsos:
-            with self.tree.timed("arm_ik"):
-                again = next((q for q in samplers.arm_ik_candidates(self.kin, self.world, q_torso, side_targets, self.rng,
-                                                                    with_torso=False, n_seeds=1,
-                                                                    target_object=target_object)
-                              if not isinstance(q, samplers.Rejection)), None)
-            if again is not None:
-                yield again
+            looks = [q for q in samplers.torso_candidates(self.kin, q_arrive, look_point, self.rng,
+                                                         self.config.torso_candidates)
+                     if not isinstance(q, samplers.Rejection)]
+        yield from looks
 
     def contact_object(self, phase: source.PhaseSegments) -> str | None:
         """The body the grippers touch on purpose in this phase (allowed to collide at contact poses)."""
@@ -409,9 +412,10 @@ class Attempt:
         cfg = self.config
         self.q_arm_mp_start = self.q_cmd.copy()
         moving = np.flatnonzero(np.abs(plan.q_pregrasp - self.q_cmd) > 1e-9)
+        moving = moving[np.isin(moving, self.commanded)]
         if moving.size == 0:
             return True
-        verdict = self.kinematic.check(self.spec, plan.q_pregrasp)
+        verdict = self.kinematic.check(self.spec, plan.q_pregrasp, moving)
         if not verdict:
             self.tree.fail("arm_other", i, verdict.reason, len(self.steps))
             return False

@@ -147,6 +147,9 @@ def visible_mask(backend: SimBackend, camera_spec: CameraSpec, T_world_camera: n
 
     Rays start on the near plane's distance from the camera (its own housing is clipped by the
     renderer too) and end :data:`RAY_OVERSHOOT_M` past the point. One batched ray cast.
+
+    Right after ``load_scene`` the PyBullet backend's broadphase is stale (rays miss the upper part
+    of objects) until a step or a state save; :func:`visibility_at` runs inside a state saver.
     """
     points_world = np.asarray(points_world, float).reshape(-1, 3)
     K = camera_spec.intrinsics(width, height)
