@@ -377,7 +377,9 @@ class Attempt:
         qs[:, self.base_idx] = path
         look_object = _look_object(self.phases[i])
         if self.method.has("visibility_navigating") and look_object is not None:
-            qs = self.look_along(qs, self.backend.object_pose(look_object)[:3, 3])
+            with self.tree.timed("base_planning"):  # the base + torso trajectory with the gaze cost
+                qs = visibility.gaze_torso_path(self.kin, qs, self.look_point(look_object, {}), self.rng,
+                                                self.backend.control_dt)
         start_step = len(self.steps)
         self.send_q(qs)
         self.nav_steps.append((start_step, len(self.steps), look_object or ""))
@@ -387,23 +389,6 @@ class Attempt:
         self.send_q(motion.time_parametrize(np.stack([self.q_cmd, q_arrive]), self.spec.velocity_limits(),
                                             self.backend.control_dt, cfg.arm_speed)[1:])
         return True
-
-    def look_along(self, qs: np.ndarray, point: np.ndarray) -> np.ndarray:
-        """Soft visibility: the torso aims the eyes at ``point`` at every waypoint, rate-limited."""
-        out = qs.copy()
-        q_prev = qs[0].copy()
-        max_step = 0.8 * self.spec.velocity_limits()[self.torso_idx] * self.backend.control_dt
-        lo, hi = self.spec.limits(self.spec.joint_groups["torso"])
-        for k in range(len(qs)):
-            q = qs[k].copy()
-            q[self.torso_idx] = q_prev[self.torso_idx]
-            result = self.kin.solve_look_at(point, q, self.rng)
-            if result.success or result.rot_err_rad < math.radians(15):
-                step = np.clip(result.q[self.torso_idx] - q_prev[self.torso_idx], -max_step, max_step)
-                q[self.torso_idx] = np.clip(q_prev[self.torso_idx] + step, lo, hi)
-            out[k] = q
-            q_prev = q
-        return out
 
     def gripper_map(self) -> dict[str, float]:
         return {"left": self.grippers[0], "right": self.grippers[1]}
