@@ -18,20 +18,26 @@ The script, in the order a teleoperator would do it:
 2. untuck the left arm, reach the pregrasp 0.12 m above the cup, hesitate
    (phase 1 ``mp_end_step``);
 3. go straight down, close, lift 0.13 m straight up, settle (phase 1 ``subtask_term_step``);
-4. pull the arm in toward the canonical pose -- torso and right arm to canonical, the left hand
-   close to its canonical position but still pointing down, so the cup stays upright;
-5. back off the counter, drive across the room (about 5 m) looking at the basin;
+4. back off the counter and pull the arm in toward the canonical pose -- torso and right arm to
+   canonical, the left hand close to its canonical position but still pointing down, so the cup
+   stays upright (the canonical wrist would tip it on its side);
+5. turn toward the sink and drive across the room (about 5 m) a little slower than usual, eyes
+   on the basin (:meth:`Operator.drive` with ``look_at``), keeping the cup level (:class:`Steady`);
 6. reach the pre-place pose with the cup above the basin, hesitate (phase 2 ``mp_end_step``);
 7. lower the cup to just above the basin floor, open, lift the open hand out of the sink
    (phase 2 ``subtask_term_step``), pause.
 
 The planning world is told that the cup is in the hand from the grasp to the release
-(``world.attach``), so free-space waypoints while carrying are checked with the cup too.
+(``world.attach``), so free-space waypoints while carrying are checked with the cup too. Standing
+poses are chosen so that the base clears the furniture also where the operator's overshoot and
+final turn take it. Contact segments (the descent/lift at the counter, the descent into the basin
+and the retreat) are arm-only straight lines, checked before the run to be followable.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -49,6 +55,9 @@ LIFT_M = 0.13
 PLACE_CLEARANCE_M = 0.012  # cup bottom above the basin floor at release
 OVER_RIM_M = 0.06  # cup bottom above the rim top at the pre-place pose
 RETREAT_M = 0.26  # open hand straight up after the release
+# While the cup is held, torso_joint2 (the knee) is kept at or below this: in PyBullet, with the
+# assisted-grasp constraint on, a nearly straight knee (> about -0.15 rad) can run away to its limit.
+KNEE_MAX = -0.4
 # Closing directions (deg, cup frame) across two opposite flats of the 10-sided wall, away from
 # the handle (which points along the cup's -x).
 CLOSE_DIRS_DEG = (72.0, 252.0, 108.0, 288.0)
@@ -65,10 +74,45 @@ def yaw_of_T(T: np.ndarray) -> float:
     return math.atan2(T[1, 0], T[0, 0])
 
 
+def T_world_base(q: np.ndarray) -> np.ndarray:
+    """The base frame (on the floor, heading along +x) of configuration ``q``."""
+    c, s = math.cos(q[2]), math.sin(q[2])
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = q[:2]
+    return T
+
+
+def jittered(op: Operator, q: np.ndarray, with_torso: bool = True, sigma: float = 0.4) -> np.ndarray:
+    """Another IK seed near ``q``: the left arm (and the torso) moved at random within the limits."""
+    out = np.array(q, float)
+    for g in (f"{SIDE}_arm",) + (("torso",) if with_torso else ()):
+        idx = op.spec.group_indices(g)
+        lo, hi = op.spec.limits(op.spec.joint_groups[g])
+        out[idx] = np.clip(out[idx] + op.rng.normal(0.0, sigma, len(idx)), lo, hi)
+    return out
+
+
 def base_xy(target_xy: np.ndarray, yaw: float, standoff: float, lateral: float) -> np.ndarray:
     """Base position from which ``target_xy`` is ``standoff`` ahead and ``lateral`` to the left."""
     R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
     return np.asarray(target_xy[:2], float) - R @ np.array([standoff, lateral])
+
+
+def base_clear(op: Operator, xy: np.ndarray, yaw: float, approach_from: np.ndarray, overshoot: float = 0.08) -> bool:
+    """The base can arrive at (``xy``, ``yaw``) the way :meth:`Operator.drive` gets there from
+    ``approach_from``: heading along the approach, overshooting up to ``overshoot`` m, then going
+    back while turning to ``yaw``."""
+    if op.world is None:
+        return True
+    xy = np.asarray(xy, float)
+    d = xy - np.asarray(approach_from, float)[:2]
+    dist = float(np.linalg.norm(d))
+    heading = math.atan2(d[1], d[0]) if dist > 0.3 else yaw
+    over = xy + (overshoot * d / dist if dist > 0.3 else 0.0)
+    turn = wrap_angle(yaw - heading)
+    return not any(op.world.base_footprint_in_collision(*((1 - s) * over + s * xy), heading + s * turn)
+                   for s in np.linspace(0.0, 1.0, 6))
 
 
 def scene_hits(op: Operator, q: np.ndarray, allowed: set[str]) -> list[tuple[str, str]]:
@@ -119,7 +163,7 @@ def grasp_plan(op: Operator, cup_T: np.ndarray, yaw: float):
     for standoff in (0.6, 0.62, 0.58, 0.65, 0.55):
         for lateral in (0.25, 0.22, 0.28, 0.2):
             xy = base_xy(grasp_pt, yaw, standoff, lateral)
-            if op.world is not None and op.world.base_footprint_in_collision(xy[0], xy[1], yaw):
+            if not base_clear(op, xy, yaw, op.q[:2]):
                 reasons.append(f"base at {xy.round(2)} collides")
                 continue
             q = op.spec.keyframe_q("untucked", (xy[0], xy[1], yaw))
@@ -138,7 +182,7 @@ def grasp_plan(op: Operator, cup_T: np.ndarray, yaw: float):
                     if down and up and not hits:
                         return q_pre, close, grasp_pt
                     reasons.append(f"grasp hits {hits}" if hits else "the straight descent/lift cannot be followed")
-                    q = op._jitter(q_pre, SIDE, True)
+                    q = jittered(op, q_pre)
     raise OperatorError("no standing pose at the bar counter reaches the teacup from above: "
                         + (reasons[-1] if reasons else "?"))
 
@@ -151,10 +195,7 @@ def carry_pose(op: Operator, close_rel: float) -> np.ndarray:
     for g in ("torso", "left_arm", "right_arm"):
         idx = op.spec.group_indices(g)
         q_can[idx] = can[idx]
-    c, s = math.cos(op.q[2]), math.sin(op.q[2])
-    T_base = np.eye(4)
-    T_base[:2, :2] = [[c, -s], [s, c]]
-    T_base[:2, 3] = op.q[:2]
+    T_base = T_world_base(op.q)
     last = None
     # eef positions in the base frame (canonical eef: 0.25 ahead, 0.23 left, 1.22 up)
     for p_base in ((0.32, 0.26, 0.92), (0.3, 0.25, 0.9), (0.36, 0.28, 0.96), (0.4, 0.25, 1.0)):
@@ -173,51 +214,139 @@ def carry_pose(op: Operator, close_rel: float) -> np.ndarray:
     raise OperatorError(f"no upright carrying pose near the canonical one: {last}")
 
 
-def place_plan(op: Operator, basin_T: np.ndarray, half: tuple[float, float], T_eef_cup: np.ndarray,
-               close_rel: float, q_carry: np.ndarray):
-    """Stand pose south of the sink, pre-place and place eef poses with the cup over the basin."""
-    yaw = math.atan2(basin_T[1, 0], basin_T[0, 0]) + math.pi / 2  # face the sink (its -y side is open)
-    rim_z = basin_T[2, 3] + 0.22
+def leveled(T: np.ndarray) -> np.ndarray:
+    """``T`` turned by the smallest rotation that points its +x straight down (a top grasp held
+    level), keeping its position and its heading."""
+    x, down = T[:3, 0], np.array([0.0, 0.0, -1.0])
+    axis = np.cross(x, down)
+    s, c = float(np.linalg.norm(axis)), float(np.dot(x, down))
+    if s < 1e-9:
+        return T.copy()
+    k = axis / s
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    out = T.copy()
+    out[:3, :3] = (np.eye(3) + s * K + (1.0 - c) * K @ K) @ T[:3, :3]
+    return out
+
+
+class Steady:
+    """While active, what the operator sends is steadied the way a person moves with a full cup:
+
+    * ``smooth_torso``: the torso commands of ``Operator.drive``'s look-at are low-passed (time
+      constant ~0.13 s). Its per-step look-at solves can alternate between neighbouring solutions
+      when the target is far to the side, which shakes the torso (and a held cup) at the control
+      rate; in PyBullet that shaking can make a squeezing finger lose the cup's thin wall for a
+      physics step and shoot through it.
+    * ``level``: the left wrist is re-solved every step so the teacup stays upright where the
+      commanded motion would tip it (the look-at moves only the torso, which tips the hand with
+      the chest by up to 30 degrees; joint ramps tilt it on the way). The hand keeps the commanded
+      position and heading; only the tilt is taken out. The knee is kept bent (``KNEE_MAX``).
+      A step whose solution fails, jumps or adds a collision keeps the previous arm joints while
+      driving (``smooth_torso``) and the commanded ones otherwise.
+    """
+
+    ALPHA = 0.25  # share of the remaining torso error taken per control step
+
+    def __init__(self, op: Operator, level: bool = False, smooth_torso: bool = False) -> None:
+        self.op, self.level, self.smooth = op, level, smooth_torso
+        self.arm = op.spec.group_indices(f"{SIDE}_arm")
+        self.torso = op.spec.group_indices("torso")
+        self.eef = op.spec.arms[SIDE].eef_frame
+        self.kept = self.failed = 0
+
+    def __enter__(self) -> Steady:
+        self._send = self.op.send_q
+        self.op.send_q = self._steady  # type: ignore[method-assign]
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.op.send_q = self._send  # type: ignore[method-assign]
+
+    def _pairs(self, q: np.ndarray) -> set:
+        rep = self.op.world.check(q)
+        return set(rep.self_pairs) | set(rep.scene_pairs) | set(rep.attached_pairs)
+
+    def _steady(self, qs: np.ndarray) -> None:
+        op = self.op
+        for q in np.atleast_2d(qs):
+            q = np.array(q, float)
+            if self.smooth:
+                q[self.torso] = op.q[self.torso] + self.ALPHA * (q[self.torso] - op.q[self.torso])
+            if self.level:
+                q[self.torso[1]] = min(q[self.torso[1]], max(KNEE_MAX, op.q[self.torso[1]]))
+                seed = q.copy()
+                seed[self.arm] = op.q[self.arm]
+                r = op.kin.solve_arm(SIDE, leveled(op.kin.fk(q, self.eef)), seed, op.rng)
+                ok = r.success and np.abs(r.q[self.arm] - seed[self.arm]).max() < 0.15
+                if ok and op.world is not None and op.world.in_collision(r.q):
+                    ok = self._pairs(r.q) <= self._pairs(q)  # only pairs the commanded motion has anyway
+                if ok:
+                    q, self.kept = r.q, self.kept + 1
+                else:
+                    self.failed += 1
+                    if self.smooth:
+                        q = seed
+            self._send(q[None])
+
+
+def place_plan(op: Operator, basin_T: np.ndarray, T_eef_cup: np.ndarray, close_rel: float):
+    """Stand pose south of the sink and the pre-place / place eef poses with the cup over the basin.
+
+    Solved bottom-up: the place pose (cup just above the basin floor) with arm and torso, then the
+    straight rise of the arm alone to the pre-place pose above the rim; the arm-only descent from
+    there must be collision-free all the way down (the forearm comes in steeply over the rim)."""
+    yaw = math.atan2(basin_T[1, 0], basin_T[0, 0]) + math.pi / 2  # face the sink from its open -y side
     floor_z = basin_T[2, 3]
-    cup_below_eef = -T_eef_cup[0, 3]  # eef +x points down: the cup origin is this far below the TCP along z
-    cup_off_xy = None
+    rim_z = floor_z + 0.22
     reasons = []
-    # Aim the cup in the near half of the basin (towards the robot), a little toward the left arm.
+    # aim the cup in the near half of the basin (towards the robot), a little toward the left arm
     for fwd, left in ((-0.05, 0.0), (-0.07, 0.03), (-0.03, -0.03), (0.0, 0.0), (-0.08, -0.03)):
         cup_xy = (basin_T @ np.array([-left, fwd, 0.0, 1.0]))[:2]
-        for standoff in (0.62, 0.66, 0.58, 0.7, 0.55):
-            for lateral in (0.22, 0.25, 0.18, 0.28):
+        for standoff in (0.62, 0.66, 0.7, 0.58):
+            for lateral in (0.25, 0.22, 0.18, 0.28):
                 xy = base_xy(cup_xy, yaw, standoff, lateral)
-                if op.world is not None and op.world.base_footprint_in_collision(xy[0], xy[1], yaw):
+                if not base_clear(op, xy, yaw, op.q[:2]):
                     reasons.append("base footprint collides")
                     continue
                 close = yaw + close_rel
                 R = T_top(np.zeros(3), close)[:3, :3]
-                cup_off_xy = (R @ T_eef_cup[:3, 3])[:2]  # cup origin relative to the TCP in world xy
-                tcp_xy = cup_xy - cup_off_xy
-                z_place = floor_z + PLACE_CLEARANCE_M + cup_below_eef
-                z_pre = rim_z + OVER_RIM_M + cup_below_eef
-                T_pre = T_top(np.r_[tcp_xy, z_pre], close)
-                T_place = T_top(np.r_[tcp_xy, z_place], close)
-                seed = q_carry.copy()
-                seed[:3] = [xy[0], xy[1], yaw]
-                untucked = op.spec.keyframe_q("untucked", (xy[0], xy[1], yaw))
-                seed[op.spec.group_indices("torso")] = untucked[op.spec.group_indices("torso")]
-                for _ in range(3):
-                    try:
-                        q_pre = op.solve(SIDE, T_pre, with_torso=True, q_seed=seed)
-                    except OperatorError as e:
-                        reasons.append(str(e))
-                        break
-                    # the straight descent must be followable and clear of the rim all the way down
+                cup_off = R @ T_eef_cup[:3, 3]  # cup origin relative to the TCP, world axes
+                tcp_xy = cup_xy - cup_off[:2]
+                T_place = T_top(np.r_[tcp_xy, floor_z + PLACE_CLEARANCE_M - cup_off[2]], close)
+                T_pre = T_top(np.r_[tcp_xy, rim_z + OVER_RIM_M - cup_off[2]], close)
+                seeds = []
+                for torso in ((0.4, -0.8, 0.4, 0.0), (0.6, -1.2, 0.6, 0.0), (0.5, -1.0, 0.6, -0.3)):
+                    seed = op.spec.keyframe_q("untucked", (xy[0], xy[1], yaw))
+                    seed[op.spec.group_indices("torso")] = torso
+                    seed[op.spec.group_indices("right_arm")] = op.q[op.spec.group_indices("right_arm")]
+                    seeds += [seed, jittered(op, seed)]
+                for seed in seeds:
+                    r = op.kin.solve_arm_torso(SIDE, T_place, seed, op.rng)
+                    if not r.success:
+                        reasons.append(r.reason)
+                        continue
+                    if scene_hits(op, r.q, set()):
+                        reasons.append(f"place pose hits {scene_hits(op, r.q, set())[:3]}")
+                        continue
+                    if r.q[op.spec.group_indices("torso")[1]] > KNEE_MAX:
+                        reasons.append("place pose with a straight knee")
+                        continue
+                    up = line_path(op, r.q, T_pre)
+                    if not up:
+                        reasons.append("cannot rise from the place pose to the pre-place pose")
+                        continue
+                    q_pre = up[-1]
                     down = line_path(op, q_pre, T_place)
-                    hits = [h for qq in (down or []) for h in scene_hits(op, qq, set())]
-                    if down and not hits:
-                        retreat = T_place @ make_T(np.array([-RETREAT_M, 0.0, 0.0]))
-                        if line_path(op, down[-1], retreat):
-                            return (xy[0], xy[1], yaw), q_pre, T_pre, T_place, np.r_[cup_xy, floor_z + 0.05]
-                    reasons.append(f"descent hits {sorted(set(hits))[:3]}" if hits else "descent not followable")
-                    seed = op._jitter(q_pre, SIDE, True)
+                    hits = [h for qq in up + (down or []) for h in scene_hits(op, qq, set())]
+                    if not down or hits:
+                        reasons.append(f"descent hits {sorted(set(hits))[:3]}" if hits else "descent not followable")
+                        continue
+                    retreat = T_place @ make_T(np.array([-RETREAT_M, 0.0, 0.0]))
+                    if not line_path(op, down[-1], retreat):
+                        reasons.append("cannot lift the hand out after the release")
+                        continue
+                    look = np.r_[cup_xy, rim_z]
+                    return q_pre, T_pre, T_place, look
     raise OperatorError("no standing pose in front of the sink lowers the cup into the basin: "
                         + (reasons[-1] if reasons else "?"))
 
@@ -231,7 +360,8 @@ def record(op: Operator, task: TaskSpec) -> list[dict[str, tuple[int, int]]]:
 
     # --- phase 1: to the bar counter, grasp and lift
     op.pause(0.7)
-    op.drive(*q_pre[:3], look_at=cup_T[:3, 3] + np.array([0.0, 0.0, 0.04]))
+    with Steady(op, smooth_torso=True):
+        op.drive(*q_pre[:3], look_at=cup_T[:3, 3] + np.array([0.0, 0.0, 0.04]))
     op.retract("untucked", sides=(SIDE,), torso=False)
     reach_q(op, q_pre)
     op.pause()
@@ -254,15 +384,25 @@ def record(op: Operator, task: TaskSpec) -> list[dict[str, tuple[int, int]]]:
     back = base_xy(op.q[:2], yaw_counter, 0.3, 0.0)
     op.drive(back[0], back[1], yaw_counter)
     q_carry = carry_pose(op, close_rel)
-    op.move_q(q_carry)
+    with Steady(op, level=True):
+        op.move_q(q_carry)
     op.pause()
     sink = task.scene.body("sink")
     surf = body_surfaces(sink)["basin"]
     basin_T = op.backend.object_pose("sink") @ surf.T_body_surface
-    stand, q_pre_place, T_pre, T_place, look = place_plan(op, basin_T, surf.half_extents, T_eef_cup, close_rel,
-                                                          op.q)
-    op.drive(*stand, look_at=look)
-    reach_q(op, q_pre_place)
+    q_pre_place, T_pre, T_place, look = place_plan(op, basin_T, T_eef_cup, close_rel)
+    # carrying a full cup: turn toward the sink first (it is behind), then walk there a little
+    # slower than usual, eyes on the basin
+    d = q_pre_place[:2] - op.q[:2]
+    walk = op.style
+    op.style = replace(walk, drive_speed=(0.3, 0.4))
+    with Steady(op, level=True, smooth_torso=True):
+        op.drive(op.q[0], op.q[1], math.atan2(d[1], d[0]))
+        op.drive(*q_pre_place[:3], look_at=look)
+    op.style = walk
+    with Steady(op, level=True):
+        reach_q(op, q_pre_place)
+    op.move_q(q_pre_place, speed=0.3)  # the last few mm to the checked pre-place configuration
     op.pause()
     mp_end_2 = op.steps
     op.line(SIDE, T_place, speed_mps=0.05)
