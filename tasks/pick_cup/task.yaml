@@ -19,5 +19,5 @@ source_demo: source_demo.hdf5
 annotation:
   phases:
     - type: uncoordinated
-      left: {attached_obj: null, mp_end_step: 462, object_ref: cup, retract_type: no_retract, subtask_term_step: 654, symmetric_object: false}
+      left: {object_ref: cup, attached_obj: null, mp_end_step: 462, subtask_term_step: 654, retract_type: no_retract, symmetric_object: false}
       right: null
