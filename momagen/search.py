@@ -152,6 +152,8 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=None, help="default outputs/<task>/<level>/<time>")
     parser.add_argument("--rerun", action="store_true", help="write DIR/search.rrd with every search node")
     parser.add_argument("--attempt", type=int, default=None, help="re-run only attempt I of this seed")
+    parser.add_argument("--first-attempt", type=int, default=0,
+                        help="index of the first attempt (to split one seed's attempts across processes)")
     parser.add_argument("--list-methods", action="store_true", help="print each method's constraints and exit")
     args = parser.parse_args()
     if args.list_methods:
@@ -176,7 +178,8 @@ def main() -> int:
     phases = source.segment_source(source_demo, task)
     backend_config = task.backend_config(grasp_mode=config.grasp_mode)
     max_attempts = args.max_attempts or 3 * args.num_demos
-    indices = [args.attempt] if args.attempt is not None else range(max_attempts)
+    indices = [args.attempt] if args.attempt is not None else range(args.first_attempt,
+                                                                     args.first_attempt + max_attempts)
 
     recorder = None
     if args.rerun:

@@ -1,0 +1,104 @@
+"""`python -m momagen.search` end to end on pick_cup D0: outputs, determinism, interruption, errors."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from momagen.demo_io import list_demos, load_demo
+from momagen.replay import replay_demo
+from momagen.task import load_task
+
+SEARCH = [sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D0"]
+STATS_KEYS = {"task", "level", "method", "backend", "seed", "attempts", "successes", "success_rate", "visibility_nav",
+              "failures", "time"}
+
+
+def run_search(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([*SEARCH, *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen") / "run"
+    proc = run_search("--num-demos", "2", "--max-attempts", "3", "--seed", "3", "--out", str(out), "--rerun")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def test_outputs_and_stats(small_run):
+    stats = json.loads((small_run / "stats.json").read_text())
+    assert STATS_KEYS <= set(stats)
+    assert stats["successes"] == 2 and stats["attempts"] >= 2
+    assert set(stats["time"]["by_component"]) == {"base_sampling", "base_planning", "arm_ik", "arm_planning",
+                                                  "simulation", "other"}
+    assert 0.0 <= stats["visibility_nav"]["mean"] <= 1.0 and len(stats["visibility_nav"]["per_demo"]) == 2
+    with h5py.File(small_run / "dataset.hdf5", "r") as f:
+        assert f.attrs["task"] == "pick_cup" and f.attrs["level"] == "D0" and f.attrs["method"] == "momagen"
+        demo = f["data/demo_0"]
+        assert demo["actions"].shape[1] == 21 and demo["states"].shape[0] == demo["actions"].shape[0]
+        assert {"eef_pose", "base_pose", "object_poses", "subtask_boundaries"} <= set(demo["datagen_info"])
+    assert (small_run / "search.rrd").stat().st_size > 10_000
+
+
+def test_generated_demos_replay_to_success(small_run):
+    task = load_task("pick_cup")
+    for i in range(len(list_demos(small_run / "dataset.hdf5"))):
+        result = replay_demo(load_demo(small_run / "dataset.hdf5", i), task)
+        assert result.success, result.reason
+
+
+def test_an_attempt_reruns_alone_identically(small_run, tmp_path):
+    proc = run_search("--num-demos", "1", "--seed", "3", "--attempt", "0", "--out", str(tmp_path / "again"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first = load_demo(small_run / "dataset.hdf5", 0)
+    again = load_demo(tmp_path / "again" / "dataset.hdf5", 0)
+    np.testing.assert_array_equal(first.actions, again.actions)
+    np.testing.assert_array_equal(first.obs.q, again.obs.q)
+
+
+def test_existing_output_is_not_overwritten(small_run):
+    proc = run_search("--num-demos", "1", "--out", str(small_run))
+    assert proc.returncode == 2 and "already exists" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--level", "D9"], "valid levels are: D0, D1, D2"),
+    (["--backend", "mujoco"], "pybullet"),
+    (["--method", "magic"], "momagen_no_vis"),
+])
+def test_bad_names_list_the_valid_ones(tmp_path, args, words):
+    proc = run_search("--out", str(tmp_path / "x"), *args)
+    assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_unknown_task(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "momagen.search", "--task", "make_tea", "--out", str(tmp_path / "x")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "pick_cup" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_sigterm_keeps_finished_demos_readable(tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([*SEARCH, "--num-demos", "50", "--seed", "5", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        stats = out / "stats.json"
+        if stats.exists() and json.loads(stats.read_text() or "{}").get("successes", 0) >= 1:
+            break
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    demos = list_demos(out / "dataset.hdf5")
+    assert len(demos) >= 1
+    assert load_demo(out / "dataset.hdf5", 0).num_steps > 100
+    assert json.loads((out / "stats.json").read_text())["successes"] == len(demos)

@@ -1,0 +1,30 @@
+"""The shipped tasks: each source demo lints clean and replays to success, twice identically."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from momagen.demo_io import load_demo
+from momagen.lint import lint_task
+from momagen.replay import replay_demo
+from momagen.task import available_tasks, load_task
+
+TASKS = [t for t in available_tasks() if load_task(t).source_demo.is_file()]
+
+
+def test_all_four_tasks_are_shipped():
+    assert set(available_tasks()) >= {"pick_cup", "tidy_table", "put_dishes_away", "clean_frying_pan"}
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_source_demo_lints_clean_and_replays_identically(name):
+    report = lint_task(name)
+    assert report.ok, "\n".join(str(p) for p in report.problems)
+    task = load_task(name)
+    demo = load_demo(task.source_demo)
+    first, second = replay_demo(demo, task), replay_demo(demo, task)
+    assert first.success and second.success, first.reason
+    np.testing.assert_array_equal(first.final_q, second.final_q)
+    for obj in first.final_object_poses:
+        np.testing.assert_array_equal(first.final_object_poses[obj], second.final_object_poses[obj])
