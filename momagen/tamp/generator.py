@@ -247,13 +247,11 @@ class Attempt:
         hold_vis = self.method.has("visibility_manipulating")
         for cand in candidates:
             bnode = self.tree.add(parent, "base", {"xyyaw": [cand.x, cand.y, cand.yaw], "score": float(cand.score)})
-            # Seed: the source's torso and acting arms at its pregrasp (human-like), holding arms as they are.
+            # Seed: the source's torso and arms at its pregrasp (human-like). An arm that only holds
+            # its object takes the source's configuration too (the arm path moves it there): where the
+            # operator carried a plate is where it does not hit the shelf.
             q_base = self.source_pregrasp_q(i).copy()
             q_base[self.base_idx] = [cand.x, cand.y, cand.yaw]
-            for side in ("left", "right"):
-                if side not in side_targets:
-                    idx = self.spec.group_indices(f"{side}_arm")
-                    q_base[idx] = self.q_cmd[idx]
             # Arm and torso IK for the pregrasp and the sampled contact poses ...
             with self.tree.timed("arm_ik"):
                 arms = list(samplers.arm_ik_candidates(self.kin, self.world, q_base, side_targets, self.rng,

@@ -5,9 +5,9 @@ robot: r1
 scene: apartment
 robot_start: {base: [0.0, 0.0, 0.0], keyframe: canonical}
 objects:
-  - {name: plate_a, kind: plate, surface: countertop/top, at: [0.3, -0.05], yaw_deg: 0}
-  - {name: plate_b, kind: plate, surface: countertop/top, at: [-0.3, -0.05], yaw_deg: 0}
-  - {name: plate_c, kind: plate, surface: shelf/board2, at: [0.0, -0.02], yaw_deg: 0}
+  - {name: plate_a, kind: plate, surface: countertop/top, at: [0.25, -0.1], yaw_deg: 0}
+  - {name: plate_b, kind: plate, surface: countertop/top, at: [-0.25, -0.1], yaw_deg: 0}
+  - {name: plate_c, kind: plate, surface: shelf/board2, at: [0.0, -0.06], yaw_deg: 0}
 success: {predicate: stacked, objects: [plate_c, plate_b, plate_a]}
 randomization:
   D0: {objects: {plate_a: {shift_m: 0.10, yaw_deg: 15}, plate_b: {shift_m: 0.10, yaw_deg: 15}}}
@@ -24,13 +24,13 @@ annotation:
   phases:
     - type: uncoordinated
       left: null
-      right: {object_ref: plate_a, attached_obj: null, mp_end_step: 0, subtask_term_step: 0, retract_type: no_retract, symmetric_object: true}
+      right: {object_ref: plate_a, attached_obj: null, mp_end_step: 462, subtask_term_step: 621, retract_type: no_retract, symmetric_object: true}
     - type: uncoordinated
-      left: {object_ref: plate_b, attached_obj: null, mp_end_step: 0, subtask_term_step: 0, retract_type: retract_to_canonical_pose, symmetric_object: true}
+      left: {object_ref: plate_b, attached_obj: null, mp_end_step: 649, subtask_term_step: 808, retract_type: retract_to_canonical_pose, symmetric_object: true}
       right: null
     - type: uncoordinated
-      left: {object_ref: plate_c, attached_obj: plate_b, mp_end_step: 0, subtask_term_step: 0, retract_type: no_retract, symmetric_object: true}
+      left: {object_ref: plate_c, attached_obj: plate_b, mp_end_step: 1604, subtask_term_step: 1921, retract_type: no_retract, symmetric_object: true}
       right: null
     - type: uncoordinated
       left: null
-      right: {object_ref: plate_b, attached_obj: plate_a, mp_end_step: 0, subtask_term_step: 0, retract_type: retract_to_start_of_arm_mp, symmetric_object: true}
+      right: {object_ref: plate_b, attached_obj: plate_a, mp_end_step: 2110, subtask_term_step: 2445, retract_type: retract_to_start_of_arm_mp, symmetric_object: true}
