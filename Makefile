@@ -5,10 +5,16 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all setup system-deps bench lint
+.PHONY: demo scripted-demo test test-all setup system-deps bench lint
 
+# The main job on the default task: 5 new pick_cup demos from its one source demo, with a rerun
+# recording of the search (outputs/pick_cup/D0/<time>/).
 demo: setup
-	$(PY) -m momagen.demo --out outputs/demo
+	$(PY) -m momagen.search --task pick_cup --level D0 --num-demos 5 --rerun
+
+# The scripted drive-look-pick of the foundation (video + rerun recording in outputs/scripted_demo).
+scripted-demo: setup
+	$(PY) -m momagen.demo --out outputs/scripted_demo
 
 test: setup lint
 	$(PY) -m pytest -q

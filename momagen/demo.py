@@ -7,7 +7,7 @@ pinocchio look-at and arm IK, physical grasping, camera rendering and rerun logg
 * ``demo.rrd`` - a rerun recording (robot, scene and eyes images on the ``sim`` timeline),
 * ``summary.json`` - what happened (cup lift in m, whether it is held, steps, timings).
 
-Until the generator exists this is what ``make demo`` runs.
+``make scripted-demo`` runs it.
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ def pick_cup(run_: Run, kin: Kinematics, scene: SceneSpec, rng: np.random.Genera
 
 def main() -> int:
     parser = argparse.ArgumentParser(prog="python -m momagen.demo", description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder (files are replaced)")
+    parser.add_argument("--out", type=Path, default=Path("outputs/scripted_demo"), help="output folder (files are replaced)")
     parser.add_argument("--backend", default="pybullet", help=f"simulator backend ({', '.join(available_backends())})")
     parser.add_argument("--grasp-mode", default="physical", choices=["physical", "assisted"])
     parser.add_argument("--seed", type=int, default=0)
