@@ -26,7 +26,7 @@ annotation:
       left: null
       right: {object_ref: plate_a, attached_obj: null, mp_end_step: 462, subtask_term_step: 621, retract_type: no_retract, symmetric_object: true}
     - type: uncoordinated
-      left: {object_ref: plate_b, attached_obj: null, mp_end_step: 649, subtask_term_step: 808, retract_type: retract_to_canonical_pose, symmetric_object: true}
+      left: {object_ref: plate_b, attached_obj: null, mp_end_step: 649, subtask_term_step: 808, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: true}
       right: null
     - type: uncoordinated
       left: {object_ref: plate_c, attached_obj: plate_b, mp_end_step: 1604, subtask_term_step: 1921, retract_type: no_retract, symmetric_object: true}

@@ -19,7 +19,7 @@ source_demo: source_demo.hdf5
 annotation:
   phases:
     - type: uncoordinated
-      left: {object_ref: teacup, attached_obj: null, mp_end_step: 555, subtask_term_step: 768, retract_type: retract_to_canonical_pose, symmetric_object: false}
+      left: {object_ref: teacup, attached_obj: null, mp_end_step: 555, subtask_term_step: 768, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: false}
       right: null
     - type: uncoordinated
       left: {object_ref: sink, attached_obj: teacup, mp_end_step: 2010, subtask_term_step: 2340, retract_type: no_retract, symmetric_object: false}
