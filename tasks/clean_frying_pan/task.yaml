@@ -5,8 +5,8 @@ robot: r1
 scene: apartment
 robot_start: {base: [0.0, 0.0, 0.0], keyframe: canonical}
 objects:
-  - {name: frying_pan, kind: frying_pan, surface: countertop/top, at: [0.1, -0.02], yaw_deg: -60}
-  - {name: brush, kind: brush, surface: countertop/top, at: [-0.35, -0.05], yaw_deg: 0}
+  - {name: frying_pan, kind: frying_pan, surface: countertop/top, at: [0.1, -0.13], yaw_deg: 0}
+  - {name: brush, kind: brush, surface: countertop/top, at: [-0.1, -0.18], yaw_deg: 90}
 success: {predicate: dust_removed, object: frying_pan, tool: brush, count: 16, radius_m: 0.09, fraction: 0.8}
 randomization:
   D0: {objects: {frying_pan: {shift_m: 0.15, yaw_deg: 15}, brush: {shift_m: 0.15, yaw_deg: 15}}}
@@ -21,10 +21,10 @@ annotation:
   phases:
     - type: uncoordinated
       left: null
-      right: {object_ref: frying_pan, attached_obj: null, mp_end_step: 0, subtask_term_step: 0, retract_type: no_retract, symmetric_object: false}
+      right: {object_ref: frying_pan, attached_obj: null, mp_end_step: 476, subtask_term_step: 615, retract_type: no_retract, symmetric_object: false}
     - type: uncoordinated
-      left: {object_ref: brush, attached_obj: null, mp_end_step: 0, subtask_term_step: 0, retract_type: no_retract, symmetric_object: false}
-      right: {object_ref: frying_pan, attached_obj: frying_pan, mp_end_step: 0, subtask_term_step: 0, retract_type: no_retract, symmetric_object: false}
+      left: {object_ref: brush, attached_obj: null, mp_end_step: 664, subtask_term_step: 823, retract_type: no_retract, symmetric_object: false}
+      right: {object_ref: frying_pan, attached_obj: frying_pan, mp_end_step: 615, subtask_term_step: 615, retract_type: no_retract, symmetric_object: false}
     - type: coordinated
-      left: {object_ref: robot, attached_obj: brush, mp_end_step: 0, subtask_term_step: 0, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: false}
-      right: {object_ref: robot, attached_obj: frying_pan, mp_end_step: 0, subtask_term_step: 0, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: false}
+      left: {object_ref: robot, attached_obj: brush, mp_end_step: 1033, subtask_term_step: 1902, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: false}
+      right: {object_ref: robot, attached_obj: frying_pan, mp_end_step: 1033, subtask_term_step: 1902, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: false}
