@@ -8,9 +8,18 @@ import pytest
 from momagen.errors import UnknownNameError
 from momagen.kinematics import IKResult
 from momagen.robot import load_robot
-from momagen.tamp.constraints import (CONSTRAINTS, BimanualTiming, CollisionFree, KinematicFeasibility, Reachability,
-                                      Retraction, TaskSuccess, VisibilityManipulating, VisibilityNavigating,
-                                      make_constraint)
+from momagen.tamp.constraints import (
+    CONSTRAINTS,
+    BimanualTiming,
+    CollisionFree,
+    KinematicFeasibility,
+    Reachability,
+    Retraction,
+    TaskSuccess,
+    VisibilityManipulating,
+    VisibilityNavigating,
+    make_constraint,
+)
 from momagen.tamp.methods import METHODS, get_method
 
 
