@@ -136,7 +136,7 @@ def test_two_phases_and_a_static_reference():
     assert p2.start_step == p1.end_step == task.phases[0].end_step
     s1, s2 = p1.arms["left"], p2.arms["left"]
     assert (s1.object_ref, s1.retract_type, s2.object_ref, s2.attached_obj) == \
-        ("teacup", "retract_to_canonical_pose", "sink", "teacup")
+        ("teacup", "retract_to_canonical_pose_maintain_orn", "sink", "teacup")
     assert s2.start_step == p1.end_step
     np.testing.assert_allclose(s2.T_world_ref_src, demo.initial_object_poses()["sink"])  # static: not recorded
     np.testing.assert_allclose(s2.T_world_pregrasp_src, _eef_src(demo, "left", s2.mp_end_step), atol=1e-9)
