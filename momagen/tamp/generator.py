@@ -198,10 +198,16 @@ class Attempt:
         look_point = self.look_point(look_object, targets)
         side_targets = {s: [t[0]] + list(t[source.subsample_indices(len(t), self.config.contact_subsample)])
                         for s, t in targets.items()}
-        # The gate: stay where we are if the arms already reach and the target is in view.
+        # The gate: stay where we are if the arms already reach and the target is in view. In the
+        # robot frame (coordinated phases) the source's own torso and arms solve it: seed with them.
+        robot_frame = look_object is None
+        seed = self.q_cmd.copy()
+        if robot_frame:
+            moving = np.concatenate([self.torso_idx] + [self.spec.group_indices(f"{s}_arm") for s in targets])
+            seed[moving] = self.source_pregrasp_q(i)[moving]
         with self.tree.timed("arm_ik"):
-            stay = list(samplers.arm_ik_candidates(self.kin, self.world, self.q_cmd, side_targets, self.rng,
-                                                   with_torso=False, n_seeds=1,
+            stay = list(samplers.arm_ik_candidates(self.kin, self.world, seed, side_targets, self.rng,
+                                                   with_torso=robot_frame, n_seeds=1 + 2 * robot_frame,
                                                    target_object=self.contact_object(phase), options=LOOSE_IK))
         stay_q = next((c for c in stay if not isinstance(c, samplers.Rejection)), None)
         if stay_q is not None:
