@@ -360,8 +360,51 @@ class Attempt:
             return False
         return self.contact(i, phase, phase_start)
 
+    def carry_pose(self, i: int) -> np.ndarray | None:
+        """Torso and arms of the source while it drove in phase ``i`` (its fastest base step between
+        the phase start and the pregrasp): how the operator carried what it held. None if it did not drive."""
+        phase = self.phases[i]
+        steps = [seg.mp_end_step for seg in phase.arms.values() if seg is not None and _acts(seg)]
+        start, end = phase.start_step, min(steps) if steps else phase.start_step
+        if end - start < 2:
+            return None
+        xy = self.source_q[start:end + 1][:, self.base_idx[:2]]
+        speed = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+        if speed.max() < 1e-3:
+            return None
+        return self.source_q[start + int(np.argmax(speed))]
+
+    def to_carry_pose(self, i: int) -> None:
+        """Before driving, move the torso and arms to the source's carry pose (collision-checked
+        joint path at the current base); skipped, not fatal, when that is not possible."""
+        carry = self.carry_pose(i)
+        if carry is None:
+            return
+        q_goal = self.q_cmd.copy()
+        q_goal[self.commanded] = carry[self.commanded]
+        q_goal[self.base_idx] = self.q_cmd[self.base_idx]
+        moving = np.flatnonzero(np.abs(q_goal - self.q_cmd) > 1e-9)
+        moving = moving[np.isin(moving, self.commanded)]
+        if moving.size == 0:
+            return
+        lo, hi = self.spec.limits()
+        with self.tree.timed("arm_planning"):
+            result = motion.plan_joints(motion.joint_validity(self.world, self.q_cmd, moving), self.q_cmd[moving],
+                                        q_goal[moving], lo[moving], hi[moving], self.config.arm_plan_time_s,
+                                        int(self.rng.integers(1 << 31)))
+        if not result.success:
+            log.info("phase %d: no path to the source's carry pose (%s); driving as is", i, result.reason)
+            return
+        path = motion.time_parametrize(result.path, self.spec.velocity_limits()[moving], self.backend.control_dt,
+                                       self.config.arm_speed)[1:]
+        qs = np.repeat(self.q_cmd[None], len(path), axis=0)
+        qs[:, moving] = path
+        self.send_q(qs)
+
     def drive(self, i: int, plan: PhasePlan) -> bool:
         cfg = self.config
+        if self.method.has("retraction"):
+            self.to_carry_pose(i)
         node = self.tree.add(plan.node, "base_plan", {"goal": list(plan.base_xyyaw)})
         start = tuple(float(v) for v in self.q_cmd[self.base_idx])
         is_valid = motion.base_validity(self.world, self.q_cmd, self.base_idx)
