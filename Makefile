@@ -7,10 +7,10 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo scripted-demo test test-all setup system-deps bench lint
 
-# The main job on the default task: 5 new pick_cup demos from its one source demo, with a rerun
-# recording of the search (outputs/pick_cup/D0/<time>/).
+# The main job on the default task: 2 new put_dishes_away demos from its one source demo, with a
+# rerun recording of the search (outputs/put_dishes_away/D0/<time>/; a few minutes on 2 cores).
 demo: setup
-	$(PY) -m momagen.search --task pick_cup --level D0 --num-demos 5 --rerun
+	$(PY) -m momagen.search --task put_dishes_away --level D0 --num-demos 2 --max-attempts 6 --rerun
 
 # The scripted drive-look-pick of the foundation (video + rerun recording in outputs/scripted_demo).
 scripted-demo: setup
