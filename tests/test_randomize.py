@@ -432,3 +432,15 @@ def test_tries_and_rejections_are_reported(samples):
     for runs in samples.values():
         for s in runs:
             assert s.tries == 1 + sum(s.rejections.values())
+
+
+@pytest.mark.parametrize("task_name,level", CASES)
+def test_stable_after_settling_every_seed(tasks, samplers, samples, backend, task_name, level):
+    """All 50 seeds settle by less than 1 cm. Once settled, resting contacts may sink up to 3 mm:
+    PyBullet's contact slop under the 0.8 kg pan's 6 mm base reaches 2.1 mm over these seeds."""
+    sampler = samplers[task_name, level]
+    for seed in SEEDS:
+        settled = sampler.settle(samples[task_name, level][seed], backend)
+        assert isinstance(settled, SceneSample), settled
+        assert settled.settle_motion_m <= SETTLE_TOLERANCE_M
+        _check_no_interpenetration(settled.scene, tolerance_m=3e-3)
