@@ -34,3 +34,16 @@ class UnknownNameError(MomagenError):
         self.name = name
         self.valid = sorted(valid)
         super().__init__(f"unknown {kind} '{name}'; valid {kind}s are: {', '.join(self.valid) or '(none)'}")
+
+
+def read_yaml(path: str | Path, what: str) -> object:
+    """Parse a YAML data file; a missing or malformed ``what`` file is a :class:`SpecError`."""
+    import yaml  # imported here so that the error types stay importable without PyYAML
+
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError(path, None, f"{what} file does not exist")
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise SpecError(path, None, f"is not valid YAML ({exc})") from None

@@ -18,9 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from momagen.errors import SpecError, UnknownNameError
+from momagen.errors import SpecError, UnknownNameError, read_yaml
 
 ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
 GROUPS = ("base", "torso", "left_arm", "left_gripper", "right_arm", "right_gripper")
@@ -287,11 +286,7 @@ class _Reader:
 
 
 def _parse_spec(path: Path) -> RobotSpec:
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise SpecError(path, None, f"is not valid YAML ({exc})") from None
-    r = _Reader(path, data)
+    r = _Reader(path, read_yaml(path, "robot spec"))
     r.unknown_keys({"name", "urdf", "joint_groups", "base_link", "base_footprint_radius", "arms", "gripper",
                     "cameras", "head_camera", "head_link", "keyframes", "arm_workspace_heading_deg",
                     "action_layout", "collision_ignore"})

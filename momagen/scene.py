@@ -22,9 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from momagen.errors import SpecError, UnknownNameError
+from momagen.errors import SpecError, UnknownNameError, read_yaml
 from momagen.geometry import T_from_xyz_rpy
 
 SHAPE_KINDS = ("box", "cylinder", "sphere")
@@ -140,11 +139,4 @@ def scene_from_dict(data: Any, file: str | Path = "<scene>") -> SceneSpec:
 
 
 def load_scene(path: str | Path) -> SceneSpec:
-    path = Path(path)
-    if not path.is_file():
-        raise SpecError(path, None, "scene file does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise SpecError(path, None, f"is not valid YAML ({exc})") from None
-    return scene_from_dict(data, path)
+    return scene_from_dict(read_yaml(path, "scene"), Path(path))

@@ -27,7 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from momagen.cli import run
-from momagen.demo_io import DatasetInfo, Demo, DemoWriter, StepRecorder, load_demo, scene_to_dict
+from momagen.demo_io import DatasetInfo, Demo, DemoWriter, StepRecorder, load_demo, scene_from_data, scene_to_dict
 from momagen.errors import MomagenError, UnknownNameError
 from momagen.kinematics import Kinematics
 from momagen.predicates import make_checker
@@ -89,8 +89,6 @@ def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: 
     """Re-run ``demo``'s actions open loop from its initial scene (no saves), record that run, and
     measure the paper's navigation visibility on it: the fraction of navigation frames (every
     ``nav_visibility_every``-th is rendered) whose eyes segmentation shows the target."""
-    from momagen.demo_io import scene_from_data
-
     backend.load_scene(scene_from_data(demo.scene))
     checker = make_checker(task)
     checker.reset(backend)

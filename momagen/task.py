@@ -41,10 +41,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import yaml
 
 from momagen.assets import body_surfaces, build_body
-from momagen.errors import SpecError, UnknownNameError
+from momagen.errors import SpecError, UnknownNameError, read_yaml
 from momagen.geometry import T_from_xyz_rpy
 from momagen.robot import SIDES, RobotSpec, load_robot
 from momagen.scene import BodySpec, SceneSpec, load_scene
@@ -139,13 +138,7 @@ def load_task(name_or_path: str | Path, tasks_dir: Path = REPO_TASKS_DIR) -> Tas
         if not candidate.is_file():
             raise UnknownNameError("task", str(name_or_path), available_tasks(tasks_dir))
         path = candidate
-    if not path.is_file():
-        raise SpecError(path, None, "task file does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise SpecError(path, None, f"is not valid YAML ({exc})") from None
-    return _parse(path, data)
+    return _parse(path, read_yaml(path, "task"))
 
 
 def _fail(path: Path, fld: str, msg: str) -> SpecError:

@@ -7,9 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from momagen.errors import SpecError
+from momagen.errors import SpecError, read_yaml
 
 
 @dataclass(frozen=True)
@@ -63,12 +61,7 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
     data: dict[str, Any] = {}
     if path is not None:
         path = Path(path)
-        if not path.is_file():
-            raise SpecError(path, None, "config file does not exist")
-        try:
-            loaded = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise SpecError(path, None, f"is not valid YAML ({exc})") from None
+        loaded = read_yaml(path, "config") or {}
         if not isinstance(loaded, dict):
             raise SpecError(path, None, "a config file is a mapping of settings")
         data.update(loaded)

@@ -35,9 +35,7 @@ from momagen.tamp import contact, motion, samplers, source, visibility
 from momagen.tamp.config import GenerationConfig
 from momagen.tamp.constraints import (
     BimanualTiming,
-    CollisionFree,
     KinematicFeasibility,
-    Reachability,
     TaskSuccess,
     VisibilityManipulating,
 )
@@ -95,8 +93,6 @@ class Attempt:
         self.commanded = np.concatenate([self.spec.group_indices(g) for g, _ in self.spec.action_layout
                                          if not g.endswith("gripper")])
         self.kinematic = KinematicFeasibility()
-        self.collision = CollisionFree()
-        self.reach = Reachability()
         self.visibility = VisibilityManipulating(config.visibility_threshold)
         self.timing = BimanualTiming()
         self.nav_steps: list[tuple[int, int, str]] = []

@@ -17,14 +17,12 @@ ALL = tuple(CONSTRAINTS)
 
 @dataclass(frozen=True)
 class Method:
-    """``base``: "sample" (sample and plan new base poses) or "replay_source" (MimicGen-style).
-    ``arm_motion``: "plan" (OMPL to the pregrasp) or "interpolate" (task-space line, 5 mm/step)."""
+    """Strategies beyond the constraint set (MimicGen-style base replay, task-space arm
+    interpolation) come with the baselines; every method here samples bases and plans arms."""
 
     name: str
     description: str
     constraints: tuple[str, ...]
-    base: str = "sample"
-    arm_motion: str = "plan"
 
     def has(self, constraint: str) -> bool:
         return constraint in self.constraints
