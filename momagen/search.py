@@ -57,18 +57,23 @@ class RunStats:
     visibility_per_demo: list[float] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
     started: float = field(default_factory=time.perf_counter)
-    failed_attempts: list[dict] = field(default_factory=list)
+    attempt_log: list[dict] = field(default_factory=list)
 
-    def add(self, index: int, result: AttemptResult, extra_s: float) -> None:
+    def add(self, index: int, result: AttemptResult, extra_s: float, visibility_nav: float | None = None) -> None:
         self.attempts += 1
         if result.success:
             self.successes += 1
+            self.visibility_per_demo.append(visibility_nav)
         else:
             self.failures[result.failure or "timeout"] += 1
-            self.failed_attempts.append({"attempt": index, "failure": result.failure, "reason": result.reason})
-        for k, v in result.seconds.items():
+        seconds = dict.fromkeys(COMPONENTS, 0.0) | dict(result.seconds)
+        seconds["other"] += extra_s
+        for k, v in seconds.items():
             self.seconds[k] += v
-        self.seconds["other"] += extra_s
+        self.attempt_log.append({"attempt": index, "success": result.success, "failure": result.failure,
+                                 "phase": result.failure_phase, "reason": result.reason, "steps": result.steps,
+                                 "visibility_nav": visibility_nav,
+                                 "seconds": {k: round(v, 3) for k, v in seconds.items()}})
 
     def to_dict(self) -> dict:
         total = time.perf_counter() - self.started
@@ -81,7 +86,7 @@ class RunStats:
                 "time": {"total_s": round(total, 2),
                          "per_success_s": round(total / self.successes, 2) if self.successes else None,
                          "by_component": {k: round(v, 3) for k, v in self.seconds.items()}},
-                "failed_attempts": self.failed_attempts}
+                "attempt_log": self.attempt_log}
 
 
 def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: AttemptResult,
@@ -128,13 +133,12 @@ def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]])
 
 
 def list_methods() -> str:
-    names = list(CONSTRAINTS)
-    width = max(len(n) for n in METHODS) + 2
-    lines = ["method".ljust(width) + " ".join(n[:12].ljust(12) for n in names)]
-    for m in METHODS.values():
-        row = m.table_row()
-        lines.append(m.name.ljust(width) + " ".join(row[n].ljust(12) for n in names))
-    return "\n".join(lines)
+    """Each method's constraints (hard/soft/-) and strategies, in the shape of the paper's Table 1."""
+    columns = [*CONSTRAINTS, "base", "approach"]
+    rows = [{"method": m.name, **m.table_row(), "base": m.base, "approach": m.approach} for m in METHODS.values()]
+    widths = {c: max(len(c), *(len(r[c]) for r in rows)) for c in ["method", *columns]}
+    return "\n".join(" ".join(r[c].ljust(widths[c]) for c in ["method", *columns]).rstrip()
+                     for r in [dict(zip(widths, widths)), *rows])
 
 
 def main() -> int:
@@ -223,11 +227,10 @@ def main() -> int:
                                                None, result.steps, result.seconds)
                     else:
                         writer.append(demo)
-                        stats.visibility_per_demo.append(vis)
                 if recorder is not None:
                     recorder.log_text(f"{entity}/result", f"success={result.success} failure={result.failure} "
                                       f"{result.reason}", level="INFO" if result.success else "ERROR")
-                stats.add(i, result, t_setup + time.perf_counter() - t1)
+                stats.add(i, result, t_setup + time.perf_counter() - t1, vis if result.success else None)
                 if result.success:
                     bar.update(1)
                 bar.set_postfix(attempts=stats.attempts, rate=f"{stats.successes / stats.attempts:.2f}")

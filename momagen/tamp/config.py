@@ -42,6 +42,10 @@ class GenerationConfig:
     """Fraction of the base velocity limits used when executing a base path."""
     arm_speed: float = 0.6
     """Fraction of the joint velocity limits used when executing an arm path."""
+    interpolation_step_m: float = 0.005
+    """Task-space interpolation (``approach: interpolate`` methods): metres per control step."""
+    interpolation_step_rad: float = 0.02
+    """... and radians of eef rotation per control step."""
     nav_visibility_every: int = 3
     """Render the eyes camera on every k-th navigation frame for the paper's visibility metric."""
     nav_visibility_size: int = 96

@@ -239,6 +239,20 @@ def track_contact(backend: SimBackend, kin: Kinematics, spec: RobotSpec, q_cmd: 
     return result(True, f"tracked {n - 1} contact steps with {', '.join(sides) or 'no'} arm(s)")
 
 
+def straight_line(T_from: np.ndarray, T_to: np.ndarray, step_m: float, step_rad: float) -> np.ndarray:
+    """(K, 4, 4) poses from ``T_from`` to ``T_to`` (both included) on a straight line with the
+    rotation slerped alongside, no step longer than ``step_m`` or turning more than ``step_rad``:
+    DexMimicGen's task-space interpolation to the first contact pose."""
+    dist = float(np.linalg.norm(T_to[:3, 3] - T_from[:3, 3]))
+    rot = pin.log3(T_to[:3, :3] @ T_from[:3, :3].T)
+    n = max(1, math.ceil(dist / step_m), math.ceil(float(np.linalg.norm(rot)) / step_rad))
+    out = np.repeat(np.eye(4)[None], n + 1, axis=0)
+    for k, a in enumerate(np.linspace(0.0, 1.0, n + 1)):
+        out[k, :3, 3] = (1.0 - a) * T_from[:3, 3] + a * T_to[:3, 3]
+        out[k, :3, :3] = pin.exp3(a * rot) @ T_from[:3, :3]
+    return out
+
+
 # ------------------------------------------------------------------ retraction
 
 class CollisionChecker(Protocol):

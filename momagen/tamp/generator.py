@@ -52,13 +52,16 @@ LOOSE_IK = IKOptions(pos_tol_m=6e-3, rot_tol_rad=math.radians(4.0), max_restarts
 
 @dataclass
 class PhasePlan:
-    """A candidate for one phase: where to stand (None: stay), the arrival and pregrasp configurations."""
+    """A candidate for one phase: where to stand (None: stay), the arrival and pregrasp
+    configurations (``q_pregrasp`` None: the arms interpolate to their first contact pose), and
+    for base-replay methods the configurations to replay instead of a planned drive."""
 
     base_xyyaw: tuple[float, float, float] | None
     q_arrive: np.ndarray
-    q_pregrasp: np.ndarray
+    q_pregrasp: np.ndarray | None
     node: int
     visible_fraction: float = float("nan")
+    replay: np.ndarray | None = None
 
 
 @dataclass
@@ -72,6 +75,7 @@ class AttemptResult:
     nav_steps: list[tuple[int, int, str]] = field(default_factory=list)  # (start, end, target object) per drive
     marks: list[dict[str, tuple[int, int, int]]] = field(default_factory=list)  # per phase: side -> (start, mp_end, end)
     tree: dict = field(default_factory=dict)
+    failure_phase: int | None = None  # phase index of the reported failure (== number of phases: at the end)
 
 
 class Attempt:
@@ -119,7 +123,8 @@ class Attempt:
         failure = self.tree.failure
         return AttemptResult(ok, None if ok else (failure.kind if failure else "timeout"),
                              "" if ok else (failure.reason if failure else "no candidate"), demo, len(self.steps),
-                             dict(self.tree.seconds), list(self.nav_steps), list(self.marks), self.tree.summary())
+                             dict(self.tree.seconds), list(self.nav_steps), list(self.marks), self.tree.summary(),
+                             None if ok or failure is None else failure.phase)
 
     def send(self, action: np.ndarray) -> None:
         """Apply and record one control step (every simulated step is recorded)."""
@@ -194,6 +199,9 @@ class Attempt:
         look_point = self.look_point(look_object, targets)
         side_targets = {s: [t[0]] + list(t[source.subsample_indices(len(t), self.config.contact_subsample)])
                         for s, t in targets.items()}
+        if self.method.base == "replay":
+            yield from self.replay_plans(i, parent, side_targets)
+            return
         # The gate: stay where we are if the arms already reach and the target is in view. In the
         # robot frame (coordinated phases) the source's own torso and arms solve it: seed with them.
         robot_frame = look_object is None
@@ -284,10 +292,42 @@ class Attempt:
             self.tree.fail("base_ik", i, f"no arm IK with the target in view from {len(candidates)} ranked base poses "
                                          f"(last: {last_reason})", len(self.steps))
 
+    def replay_plans(self, i: int, parent: int, side_targets: dict[str, list[np.ndarray]]) -> Iterator[PhasePlan]:
+        """MimicGen-style navigation: the source's base and torso from the phase start to its
+        pregrasp, replayed open loop with the arms held where they are; then arm IK at where that
+        leaves the robot (for methods that certify the approach) or none (they interpolate)."""
+        phase = self.phases[i]
+        end = self.source_pregrasp_step(i)
+        body = np.concatenate([self.base_idx, self.torso_idx])
+        rows = np.repeat(self.q_cmd[None], end - phase.start_step + 1, axis=0)
+        rows[:, body] = self.source_q[phase.start_step:end + 1][:, body]
+        xyyaw = tuple(float(v) for v in rows[-1, self.base_idx])
+        node = self.tree.add(parent, "base_replay", {"steps": int(len(rows) - 1), "xyyaw": list(xyyaw)})
+        if self.method.approach == "interpolate":
+            yield PhasePlan(xyyaw, rows[-1].copy(), None, node, replay=rows)
+            return
+        with self.tree.timed("arm_ik"):
+            arms = list(samplers.arm_ik_candidates(self.kin, self.world, rows[-1], side_targets, self.rng, with_torso=False,
+                                                   n_seeds=self.config.arm_ik_candidates,
+                                                   target_object=self.contact_object(phase), options=LOOSE_IK))
+        last_reason = "no IK candidate"
+        for q_pre in arms:
+            if isinstance(q_pre, samplers.Rejection):
+                self.tree.add(node, "arm_ik", {}, "fail", q_pre.reason)
+                last_reason = q_pre.reason
+                continue
+            yield PhasePlan(xyyaw, rows[-1].copy(), q_pre, self.tree.add(node, "arm_ik", {}), replay=rows)
+        if not any(not isinstance(q, samplers.Rejection) for q in arms):
+            self.tree.fail("arm_ik", i, f"no arm IK from the replayed source base ({last_reason})", len(self.steps))
+
+    def source_pregrasp_step(self, i: int) -> int:
+        """The source demo's step at the pregrasp moment of phase ``i`` (its first acting arm's)."""
+        steps = [seg.mp_end_step for seg in self.phases[i].arms.values() if seg is not None and _acts(seg)]
+        return min(min(steps), len(self.source_q) - 1)
+
     def source_pregrasp_q(self, i: int) -> np.ndarray:
         """The source demo's configuration at the pregrasp moment of phase ``i``."""
-        steps = [seg.mp_end_step for seg in self.phases[i].arms.values() if seg is not None and _acts(seg)]
-        return self.source_q[min(min(steps), len(self.source_q) - 1)]
+        return self.source_q[self.source_pregrasp_step(i)]
 
     def source_relative_bases(self, i: int) -> list[samplers.BaseCandidate]:
         """Where the source stood relative to the phase's object, moved with the object (and a few
@@ -348,13 +388,64 @@ class Attempt:
 
     # ------------------------------------------------------------------ execution of one plan
     def execute(self, i: int, plan: PhasePlan) -> bool:
+        """Drive (or replay the source's base), then per group of arms the approach and the contact
+        replay, then the retractions. With ``bimanual_timing`` the acting arms form one group that
+        starts contact on the same step; without it (single-arm treatment) they act one by one."""
         phase = self.phases[i]
         phase_start = len(self.steps)
         if plan.base_xyyaw is not None and not self.drive(i, plan):
             return False
-        if not self.move_arms(i, plan):
-            return False
-        return self.contact(i, phase, phase_start)
+        acting = [s for s in self.spec.arms if s in self.phase_targets(phase, self.q_cmd)]
+        together = self.method.has("bimanual_timing") or len(acting) < 2
+        groups = [acting] if together else [[s] for s in acting]
+        self.q_arm_mp_start = self.q_cmd.copy()
+        marks: dict[str, tuple[int, int, int]] = {}
+        node = self.tree.add(plan.node, "execute", {"phase": i, "arms": acting, "together": together})
+        for sides in groups:
+            if not self.approach(i, plan, sides, len(groups) > 1):
+                return False
+            start = len(self.steps)
+            if not self.contact(i, phase, sides, node):
+                return False
+            marks |= {s: (phase_start, start, len(self.steps)) for s in sides}
+        end = len(self.steps)
+        self.marks.append(marks | {s: (phase_start, end, end) for s, seg in phase.arms.items()
+                                   if seg is not None and s not in marks})
+        if self.method.has("retraction"):
+            self.retract(phase, node)
+        return True
+
+    def approach(self, i: int, plan: PhasePlan, sides: list[str], alone: bool) -> bool:
+        """Bring the arms in ``sides`` to their first contact pose: a planned joint path to the
+        plan's pregrasp IK, or a straight task-space line tracked by differential IK."""
+        if not sides:
+            return True
+        if plan.q_pregrasp is None:
+            return self.interpolate_arms(i, sides)
+        q_goal = plan.q_pregrasp
+        if alone:  # single-arm treatment: only this arm moves now; the other keeps its joints
+            q_goal = self.q_cmd.copy()
+            for s in sides:
+                idx = self.spec.group_indices(f"{s}_arm")
+                q_goal[idx] = plan.q_pregrasp[idx]
+        return self.move_arms(i, q_goal, plan.node)
+
+    def interpolate_arms(self, i: int, sides: list[str]) -> bool:
+        """DexMimicGen's approach: from each arm's eef straight to its first contact pose (nothing
+        is planned or collision-checked; the simulator finds out), the shorter line padded."""
+        cfg = self.config
+        first = {s: t[0] for s, t in self.phase_targets(self.phases[i], self.q_cmd).items() if s in sides}
+        lines = {s: contact.straight_line(self.kin.fk(self.q_cmd, self.spec.arms[s].eef_frame), T,
+                                          cfg.interpolation_step_m, cfg.interpolation_step_rad) for s, T in first.items()}
+        n = max(len(v) for v in lines.values())
+        lines = {s: np.concatenate([v, np.repeat(v[-1:], n - len(v), axis=0)]) for s, v in lines.items()}
+        result = contact.track_contact(self.backend, self.kin, self.spec, self.q_cmd, lines, {}, self.send,
+                                       hold_grippers=self.gripper_map())
+        self.q_cmd = result.q_cmd_final
+        if not result.success:
+            self.tree.fail("arm_other", i, f"task-space interpolation to the first contact pose: {result.reason}",
+                           len(self.steps))
+        return result.success
 
     def carry_pose(self, i: int) -> np.ndarray | None:
         """Torso and arms of the source while it drove in phase ``i`` (its fastest base step between
@@ -397,8 +488,24 @@ class Attempt:
         qs[:, moving] = path
         self.send_q(qs)
 
+    def replay_drive(self, i: int, plan: PhasePlan) -> None:
+        """Send the replayed base and torso rows open loop (after a short ramp onto the first one);
+        the steps in which the base moves count as navigation."""
+        ramp = motion.time_parametrize(np.stack([self.q_cmd, plan.replay[0]]), self.spec.velocity_limits(),
+                                       self.backend.control_dt, self.config.arm_speed)[1:]
+        self.send_q(ramp)
+        start = len(self.steps)
+        self.send_q(plan.replay[1:])
+        base = plan.replay[:, self.base_idx]
+        moved = np.flatnonzero(np.abs(np.diff(base, axis=0)).max(axis=1) > 1e-3)
+        if moved.size:
+            self.nav_steps.append((start + int(moved[0]), start + int(moved[-1]) + 1, _look_object(self.phases[i]) or ""))
+
     def drive(self, i: int, plan: PhasePlan) -> bool:
         cfg = self.config
+        if plan.replay is not None:
+            self.replay_drive(i, plan)
+            return True
         if self.method.has("retraction"):
             self.to_carry_pose(i)
         node = self.tree.add(plan.node, "base_plan", {"goal": list(plan.base_xyyaw)})
@@ -436,22 +543,22 @@ class Attempt:
     def gripper_map(self) -> dict[str, float]:
         return {"left": self.grippers[0], "right": self.grippers[1]}
 
-    def move_arms(self, i: int, plan: PhasePlan) -> bool:
+    def move_arms(self, i: int, q_goal: np.ndarray, parent: int) -> bool:
+        """A collision-free joint path from the commanded configuration to ``q_goal`` (OMPL)."""
         cfg = self.config
-        self.q_arm_mp_start = self.q_cmd.copy()
-        moving = np.flatnonzero(np.abs(plan.q_pregrasp - self.q_cmd) > 1e-9)
+        moving = np.flatnonzero(np.abs(q_goal - self.q_cmd) > 1e-9)
         moving = moving[np.isin(moving, self.commanded)]
         if moving.size == 0:
             return True
-        verdict = self.kinematic.check(self.spec, plan.q_pregrasp, moving)
+        verdict = self.kinematic.check(self.spec, q_goal, moving)
         if not verdict:
             self.tree.fail("arm_other", i, verdict.reason, len(self.steps))
             return False
-        node = self.tree.add(plan.node, "arm_plan", {"joints": int(moving.size)})
+        node = self.tree.add(parent, "arm_plan", {"joints": int(moving.size)})
         lo, hi = self.spec.limits()
         is_valid = motion.joint_validity(self.world, self.q_cmd, moving)
         with self.tree.timed("arm_planning"):
-            result = motion.plan_joints(is_valid, self.q_cmd[moving], plan.q_pregrasp[moving], lo[moving], hi[moving],
+            result = motion.plan_joints(is_valid, self.q_cmd[moving], q_goal[moving], lo[moving], hi[moving],
                                         cfg.arm_plan_time_s, int(self.rng.integers(1 << 31)))
         if not result.success:
             self.tree.set_outcome(node, "fail", result.reason)
@@ -464,39 +571,36 @@ class Attempt:
         self.send_q(qs)
         return True
 
-    def contact(self, i: int, phase: source.PhaseSegments, phase_start: int) -> bool:
-        targets = self.phase_targets(phase, self.q_cmd)
-        node = self.tree.add(self.tree.graph.number_of_nodes() - 1, "execute", {"phase": i})
-        contact_start = len(self.steps)
-        verdict = self.timing.check({s: contact_start for s in targets})
-        if not verdict:
-            self.tree.fail("execution", i, verdict.reason, len(self.steps))
-            return False
-        grippers = {s: seg.gripper_cmd for s, seg in phase.arms.items() if seg is not None and s in targets}
-        if targets:
-            result = contact.track_contact(self.backend, self.kin, self.spec, self.q_cmd, targets, grippers, self.send,
-                                           hold_grippers=self.gripper_map())
-            self.q_cmd = result.q_cmd_final
-            self.grippers = [result.gripper_final.get(s, g) for s, g in zip(("left", "right"), self.grippers)]
-            if not result.success:
-                self.tree.set_outcome(node, "fail", result.reason)
-                self.tree.fail("execution", i, result.reason, len(self.steps))
+    def contact(self, i: int, phase: source.PhaseSegments, sides: list[str], node: int) -> bool:
+        """Replay the contact segments of ``sides`` (transformed to where their objects are now)."""
+        targets = {s: t for s, t in self.phase_targets(phase, self.q_cmd).items() if s in sides}
+        if not targets:
+            return True
+        if self.method.has("bimanual_timing"):
+            verdict = self.timing.check({s: len(self.steps) for s in targets})
+            if not verdict:
+                self.tree.fail("execution", i, verdict.reason, len(self.steps))
                 return False
-        contact_end = len(self.steps)
-        self.marks.append({s: (phase_start, contact_start, contact_end) for s in targets} |
-                          {s: (phase_start, contact_end, contact_end) for s, seg in phase.arms.items()
-                           if seg is not None and s not in targets})
-        if self.method.has("retraction"):
-            for side, seg in phase.arms.items():
-                if seg is None or seg.retract_type == "no_retract":
-                    continue
-                r = contact.retract(self.backend, self.kin, self.spec, self.q_cmd, seg.retract_type, side,
-                                    self.q_arm_mp_start, self.send, world=self.world, grippers=self.gripper_map(),
-                                    rng=self.rng, speed=self.config.arm_speed)
-                self.q_cmd = r.q_cmd_final
-                self.tree.add(node, "retract", {"side": side, "type": seg.retract_type},
-                              "ok" if r.success else "fail", r.reason)
-        return True
+        grippers = {s: phase.arms[s].gripper_cmd for s in targets}
+        result = contact.track_contact(self.backend, self.kin, self.spec, self.q_cmd, targets, grippers, self.send,
+                                       hold_grippers=self.gripper_map())
+        self.q_cmd = result.q_cmd_final
+        self.grippers = [result.gripper_final.get(s, g) for s, g in zip(("left", "right"), self.grippers)]
+        if not result.success:
+            self.tree.set_outcome(node, "fail", result.reason)
+            self.tree.fail("execution", i, result.reason, len(self.steps))
+        return result.success
+
+    def retract(self, phase: source.PhaseSegments, node: int) -> None:
+        """Each arm's retraction per annotation; logged, never fatal."""
+        for side, seg in phase.arms.items():
+            if seg is None or seg.retract_type == "no_retract":
+                continue
+            r = contact.retract(self.backend, self.kin, self.spec, self.q_cmd, seg.retract_type, side,
+                                self.q_arm_mp_start, self.send, world=self.world, grippers=self.gripper_map(),
+                                rng=self.rng, speed=self.config.arm_speed)
+            self.q_cmd = r.q_cmd_final
+            self.tree.add(node, "retract", {"side": side, "type": seg.retract_type}, "ok" if r.success else "fail", r.reason)
 
     def room_bounds(self) -> tuple[tuple[float, float], tuple[float, float]]:
         floors = [b for b in self.scene.bodies if b.kind == "floor"]
