@@ -4,10 +4,11 @@
         [--methods momagen] [--workers 2] [--seed 0] [--results results/generation]
 
 Each cell's attempts are split across ``--workers`` processes of ``python -m momagen.search``
-(disjoint attempt indices of one seed, so the cell is the same whatever the worker count). Prints
-a JSON list of cells ``{task, level, method, attempts, success_rate, visibility_nav,
-s_per_success}`` where ``s_per_success`` is process seconds (one core each) per successful demo,
-and writes each cell's merged stats to ``--results/<task>_<level>_<method>.json``.
+(disjoint attempt indices of one seed, so the cell is the same whatever the worker count) by
+``momagen.experiment.run_cell``, the grid's cell runner. Prints a JSON list of cells ``{task,
+level, method, attempts, success_rate, visibility_nav, s_per_success}`` where ``s_per_success`` is
+process seconds (one core each) per successful demo, and writes each cell's summary (those keys plus
+successes, wall_s, workers, seed, failures, by_component_s) to ``--results/<task>_<level>_<method>.json``.
 """
 
 from __future__ import annotations
@@ -15,52 +16,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-import numpy as np
+from momagen.experiment import Cell, cell_summary
+from momagen.experiment import run_cell as run_experiment_cell
 
 
 def run_cell(task: str, level: str, method: str, attempts: int, workers: int, seed: int) -> dict:
-    workers = max(1, min(workers, attempts))
-    shares = [len(a) for a in np.array_split(np.arange(attempts), workers)]
-    starts = np.cumsum([0] + shares[:-1])
+    """One cell through :func:`momagen.experiment.run_cell` in a temporary folder; its summary line."""
     with tempfile.TemporaryDirectory(prefix="bench_gen_") as tmp:
-        procs = []
-        t0 = time.perf_counter()
-        for k, (first, n) in enumerate(zip(starts, shares)):
-            out = Path(tmp) / f"w{k}"
-            cmd = [sys.executable, "-m", "momagen.search", "--task", task, "--level", level, "--method", method,
-                   "--seed", str(seed), "--num-demos", str(n), "--max-attempts", str(n), "--first-attempt", str(first),
-                   "--out", str(out)]
-            procs.append((subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True), out))
-        stats = []
-        for proc, out in procs:
-            _, err = proc.communicate()
-            if proc.returncode != 0:
-                raise RuntimeError(f"{task} {level} {method}: worker failed:\n{err[-2000:]}")
-            stats.append(json.loads((out / "stats.json").read_text()))
-        wall = time.perf_counter() - t0
-    total_attempts = sum(s["attempts"] for s in stats)
-    successes = sum(s["successes"] for s in stats)
-    vis = [v for s in stats for v in s["visibility_nav"]["per_demo"]]
-    process_s = sum(s["time"]["total_s"] for s in stats)
-    failures: dict[str, int] = {}
-    by_component: dict[str, float] = {}
-    for s in stats:
-        for k, v in s["failures"].items():
-            failures[k] = failures.get(k, 0) + v
-        for k, v in s["time"]["by_component"].items():
-            by_component[k] = round(by_component.get(k, 0.0) + v, 3)
-    return {"task": task, "level": level, "method": method, "attempts": total_attempts,
-            "success_rate": round(successes / total_attempts, 4) if total_attempts else 0.0,
-            "visibility_nav": round(float(np.mean(vis)), 4) if vis else None,
-            "s_per_success": round(process_s / successes, 2) if successes else None,
-            "successes": successes, "wall_s": round(wall, 1), "workers": len(procs), "seed": seed,
-            "failures": failures, "by_component_s": by_component}
+        stats = run_experiment_cell(Cell(task, level, method, attempts), Path(tmp), workers, seed)
+    return cell_summary(stats)
 
 
 def main() -> None:

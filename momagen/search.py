@@ -90,7 +90,7 @@ class RunStats:
 
 
 def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: AttemptResult,
-                       config: GenerationConfig) -> tuple[Demo | None, float]:
+                       config: GenerationConfig) -> tuple[Demo | None, float, str]:
     """Re-run ``demo``'s actions open loop from its initial scene (no saves), record that run, and
     measure the paper's navigation visibility on it: the fraction of navigation frames (every
     ``nav_visibility_every``-th is rendered) whose eyes segmentation shows the target."""
@@ -112,8 +112,8 @@ def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: 
         recorder.record(action)
         checker.update(backend)
     if not checker.success():
-        return None, float("nan")
-    return recorder.finish(annotation=demo.annotation, success=True), float(np.mean(seen)) if seen else 1.0
+        return None, float("nan"), checker.reason()
+    return recorder.finish(annotation=demo.annotation, success=True), float(np.mean(seen)) if seen else 1.0, ""
 
 
 def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]]) -> dict:
@@ -220,11 +220,11 @@ def main() -> int:
                 t1 = time.perf_counter()
                 if result.success and result.demo is not None:
                     result.demo.annotation = annotation_for(task, result.marks)
-                    demo, vis = (replay_and_measure(backend, task, result.demo, result, config)
-                                 if config.replay_check else (result.demo, float("nan")))
+                    demo, vis, why = (replay_and_measure(backend, task, result.demo, result, config)
+                                      if config.replay_check else (result.demo, float("nan"), ""))
                     if demo is None:
-                        result = AttemptResult(False, "execution", "the demo did not replay to success open loop",
-                                               None, result.steps, result.seconds)
+                        result = AttemptResult(False, "execution", f"the demo did not replay to success open loop: {why}",
+                                               None, result.steps, result.seconds, failure_phase=len(phases))
                     else:
                         writer.append(demo)
                 if recorder is not None:

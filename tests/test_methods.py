@@ -68,3 +68,27 @@ def test_planning_needs_the_constraints_it_relies_on():
     with pytest.raises(ValueError, match="kinematic_feasibility"):
         register_method(Method("broken", "plans without collision checks", ("task_success",), base="replay", approach="plan"))
     assert "broken" not in METHODS
+
+
+def test_goals_keep_the_commanded_heading_turns():
+    """A goal heading 2 pi away from the commanded one is the same heading: no spin in place."""
+    from momagen.demo_io import load_demo as load
+    from momagen.kinematics import Kinematics
+    from momagen.sim_backends import make_backend
+    from momagen.tamp import source
+    from momagen.tamp.config import GenerationConfig
+    from momagen.tamp.generator import Attempt
+
+    task = load_task("pick_cup")
+    demo = load(task.source_demo)
+    with make_backend("pybullet", task.robot) as sim:
+        attempt = Attempt(task, demo, source.segment_source(demo, task), task.scene, sim, Kinematics(task.robot),
+                          METHODS["momagen"], GenerationConfig(), np.random.default_rng(0))
+        yaw = task.robot.group_indices("base")[2]
+        attempt.q_cmd = task.robot.keyframe_q("canonical")
+        attempt.q_cmd[yaw] = 3.2  # continuous heading after a drive across +-pi
+        goal = attempt.q_cmd.copy()
+        goal[yaw] = -3.05
+        assert attempt.same_heading_turns(goal)[yaw] == pytest.approx(-3.05 + 2 * np.pi)
+        goal[yaw] = 3.0
+        assert attempt.same_heading_turns(goal)[yaw] == pytest.approx(3.0)

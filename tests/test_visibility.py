@@ -19,6 +19,7 @@ from momagen.scene import BodySpec, SceneSpec, Shape
 from momagen.sim_backends import make_backend
 from momagen.tamp.visibility import (
     GazeConfig,
+    face_target_path,
     gaze_angles,
     gaze_torso_path,
     in_frustum,
@@ -244,3 +245,37 @@ def test_gaze_torso_path_aims_the_eyes_within_limits(spec, kin):
     before, after = gaze_angles(kin, q_path, point), gaze_angles(kin, out, point)
     assert after.mean() < 0.5 * before.mean()
     assert np.mean(after < math.radians(5)) > 0.3 and np.all(before > math.radians(30))
+
+
+# ---------------------------------------------------------------------------------------------- heading while driving
+def _bearing_offsets(path, point):
+    bearing = np.arctan2(point[1] - path[:, 1], point[0] - path[:, 0])
+    return (path[:, 2] - bearing + math.pi) % (2 * math.pi) - math.pi
+
+
+def test_face_target_path_keeps_the_arrival_bearing_and_the_ends():
+    path = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [3.0, 2.0, math.pi / 2]])
+    point = np.array([3.5, 2.5])
+    out = face_target_path(path, point, lambda x, y, yaw: True)
+    np.testing.assert_allclose(out[0], path[0])
+    np.testing.assert_allclose(out[-1, :2], path[-1, :2])
+    assert (out[-1, 2] - path[-1, 2]) % (2 * math.pi) == pytest.approx(0.0, abs=1e-9)
+    offsets = _bearing_offsets(out[1:], point)
+    np.testing.assert_allclose(offsets, offsets[-1], atol=1e-9)  # the goal's bearing all along
+    assert np.all(np.linalg.norm(np.diff(out[:, :2], axis=0), axis=1) <= 0.05 + 1e-9)
+    assert np.all(np.abs(np.diff(out[:, 2])) < math.pi)  # continuous headings
+
+
+def test_face_target_path_keeps_planned_headings_where_turning_collides():
+    path = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0]])
+    point = np.array([2.0, 3.0])
+
+    def is_valid(x, y, yaw):  # a corridor from x = 1 to 2 where only the planned heading fits
+        return not (1.0 <= x <= 2.0) or abs((yaw + math.pi) % (2 * math.pi) - math.pi) < 0.05
+
+    out = face_target_path(path, point, is_valid)
+    assert all(is_valid(*w) for w in out)
+    inside = (out[:, 0] >= 1.0) & (out[:, 0] <= 2.0)
+    np.testing.assert_allclose(out[inside, 2] % (2 * math.pi), 0.0, atol=1e-9)
+    turned = out[(out[:, 0] > 2.2) & (out[:, 0] < 3.8)]
+    np.testing.assert_allclose(_bearing_offsets(turned, point), _bearing_offsets(turned, point)[0], atol=1e-9)

@@ -491,11 +491,13 @@ class Attempt:
     def replay_drive(self, i: int, plan: PhasePlan) -> None:
         """Send the replayed base and torso rows open loop (after a short ramp onto the first one);
         the steps in which the base moves count as navigation."""
-        ramp = motion.time_parametrize(np.stack([self.q_cmd, plan.replay[0]]), self.spec.velocity_limits(),
+        replay = plan.replay.copy()
+        replay[:, self.base_idx[2]] += self.same_heading_turns(replay[0])[self.base_idx[2]] - replay[0, self.base_idx[2]]
+        ramp = motion.time_parametrize(np.stack([self.q_cmd, replay[0]]), self.spec.velocity_limits(),
                                        self.backend.control_dt, self.config.arm_speed)[1:]
         self.send_q(ramp)
         start = len(self.steps)
-        self.send_q(plan.replay[1:])
+        self.send_q(replay[1:])
         base = plan.replay[:, self.base_idx]
         moved = np.flatnonzero(np.abs(np.diff(base, axis=0)).max(axis=1) > 1e-3)
         if moved.size:
@@ -508,6 +510,8 @@ class Attempt:
             return True
         if self.method.has("retraction"):
             self.to_carry_pose(i)
+        look_object = _look_object(self.phases[i])
+        gaze = self.method.has("visibility_navigating") and look_object is not None
         node = self.tree.add(plan.node, "base_plan", {"goal": list(plan.base_xyyaw)})
         start = tuple(float(v) for v in self.q_cmd[self.base_idx])
         is_valid = motion.base_validity(self.world, self.q_cmd, self.base_idx)
@@ -519,14 +523,22 @@ class Attempt:
             self.tree.fail("base_plan", i, result.reason, len(self.steps))
             return False
         vel = self.spec.velocity_limits()[self.base_idx]
-        path = motion.time_parametrize(result.path, vel, self.backend.control_dt, cfg.drive_speed, yaw_index=2)[1:]
+        base_path = result.path
+        if gaze:  # face the target while driving where that stays collision free
+            with self.tree.timed("base_planning"):
+                base_path = visibility.face_target_path(base_path, self.look_point(look_object, {})[:2], is_valid)
+        path = motion.time_parametrize(base_path, vel, self.backend.control_dt, cfg.drive_speed, yaw_index=2,
+                                       max_step=None)[1:]
         if self.recorder is not None:
             self.recorder.log_path(f"{self.entity}/phase{i}/base_path",
                                    np.column_stack([result.path[:, :2], np.full(len(result.path), 0.02)]))
         qs = np.repeat(self.q_cmd[None], len(path), axis=0)
         qs[:, self.base_idx] = path
-        look_object = _look_object(self.phases[i])
-        if self.method.has("visibility_navigating") and look_object is not None:
+        if gaze:
+            # The torso goes from its carry pose to the arrival's (which sees the target) along the
+            # drive, and the look-at solves re-aim it in between.
+            a = np.linspace(0.0, 1.0, len(qs))[:, None]
+            qs[:, self.torso_idx] = (1 - a) * self.q_cmd[self.torso_idx] + a * plan.q_arrive[self.torso_idx]
             with self.tree.timed("base_planning"):  # the base + torso trajectory with the gaze cost
                 qs = visibility.gaze_torso_path(self.kin, qs, self.look_point(look_object, {}), self.rng,
                                                 self.backend.control_dt)
@@ -540,12 +552,22 @@ class Attempt:
                                             self.backend.control_dt, cfg.arm_speed)[1:])
         return True
 
+    def same_heading_turns(self, q: np.ndarray) -> np.ndarray:
+        """``q`` with its base heading moved by whole turns to the one nearest the commanded heading:
+        headings are continuous along a drive, so a goal from a sampler may be 2 pi away from the
+        same heading, and a joint-space path to it would spin the base round once."""
+        q = np.array(q, dtype=float)
+        k = self.base_idx[2]
+        q[k] = self.q_cmd[k] + (q[k] - self.q_cmd[k] + math.pi) % (2 * math.pi) - math.pi
+        return q
+
     def gripper_map(self) -> dict[str, float]:
         return {"left": self.grippers[0], "right": self.grippers[1]}
 
     def move_arms(self, i: int, q_goal: np.ndarray, parent: int) -> bool:
         """A collision-free joint path from the commanded configuration to ``q_goal`` (OMPL)."""
         cfg = self.config
+        q_goal = self.same_heading_turns(q_goal)
         moving = np.flatnonzero(np.abs(q_goal - self.q_cmd) > 1e-9)
         moving = moving[np.isin(moving, self.commanded)]
         if moving.size == 0:

@@ -17,9 +17,10 @@ Camera frames use the body convention of :mod:`momagen.sim_backends.base` (+x fo
 +z up); pixel ``u`` grows to the right (-y) and ``v`` downwards (-z), with the pinhole matrix of
 :meth:`~momagen.robot.CameraSpec.intrinsics`. Lengths in m, angles in rad.
 
-Soft visibility during navigation (:func:`gaze_torso_path`) re-aims the torso along a base path
-with look-at solves; :func:`gaze_angles` is its cost, the angle between the camera axis and the
-target.
+Soft visibility during navigation: :func:`face_target_path` turns the (holonomic) base along its
+planned path to keep the target at the bearing it will have on arrival, where that stays collision
+free, and :func:`gaze_torso_path` re-aims the torso along the timed path with look-at solves;
+:func:`gaze_angles` is its cost, the angle between the camera axis and the target.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from momagen.geometry import T_inv, T_look_at
+from momagen.geometry import T_inv, T_look_at, wrap_angle
 from momagen.kinematics import IKOptions, Kinematics
 from momagen.robot import CameraSpec, RobotSpec
 from momagen.scene import BodySpec
@@ -291,6 +292,53 @@ def _limit_steps(x: np.ndarray, max_step: np.ndarray, passes: int = 4) -> np.nda
         for t in range(len(x) - 2, 0, -1):
             x[t] = np.clip(x[t], x[t + 1] - max_step, x[t + 1] + max_step)
     return x
+
+
+def face_target_path(path: np.ndarray, point_xy: np.ndarray, is_valid: Callable[[float, float, float], bool],
+                     spacing_m: float = 0.05, check_m: float = 0.02) -> np.ndarray:
+    """The planned SE2 base path ``path`` (N, 3: x, y, yaw) with its headings turned towards ``point_xy``.
+
+    A holonomic base need not face where it drives: the path is densified to ``spacing_m`` and
+    every interior waypoint takes the heading at which the target has the bearing it will have at
+    the goal (so the heading meets the goal's exactly). A waypoint whose turned heading collides
+    keeps the planned one, and so do both ends of a segment whose interpolation (checked every
+    ``check_m`` in x, y and yaw) collides; start and goal are the planned ones. Returns the path
+    with continuous (unwrapped) headings, for :func:`~momagen.tamp.motion.time_parametrize`,
+    which slows the drive where the heading turns fast.
+    """
+    from momagen.tamp.motion import interpolate_check  # motion imports nothing of this module's
+
+    path = np.asarray(path, float)
+    if len(path) < 2:
+        return path.copy()
+    dense = [path[:1]]
+    for a, b in zip(path[:-1], path[1:]):
+        d = b - a
+        d[2] = wrap_angle(d[2])
+        n = max(1, math.ceil(float(np.linalg.norm(d[:2])) / spacing_m))
+        dense.append(a + np.outer(np.arange(1, n + 1) / n, d))
+    planned = np.concatenate(dense)
+    bearing = np.arctan2(point_xy[1] - planned[:, 1], point_xy[0] - planned[:, 0])
+    turned = planned.copy()
+    turned[:, 2] = bearing + wrap_angle(planned[-1, 2] - bearing[-1])
+    turned[0, 2], turned[-1, 2] = planned[0, 2], planned[-1, 2]
+    keep = np.array([not is_valid(*w) for w in turned])
+    valid = lambda w: is_valid(float(w[0]), float(w[1]), float(w[2]))  # noqa: E731
+    while True:  # a pass reverts the turned ends of every colliding segment, so this ends
+        out = np.where(keep[:, None], planned, turned)
+        bad = [k for k in range(len(out) - 1) if (keep[k] != keep[k + 1] or not keep[k])
+               and not interpolate_check(valid, out[k], out[k + 1], check_m, yaw_index=2)]
+        if not bad:
+            break
+        for k in bad:
+            keep[k] = keep[k + 1] = True
+    return _continuous_yaw(out)
+
+
+def _continuous_yaw(path: np.ndarray) -> np.ndarray:
+    path = path.copy()
+    path[1:, 2] = path[0, 2] + np.cumsum(wrap_angle(np.diff(path[:, 2])))
+    return path
 
 
 def gaze_torso_path(kin: Kinematics, q_path: np.ndarray, point_world: np.ndarray, rng: np.random.Generator,
