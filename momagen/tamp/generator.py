@@ -461,15 +461,22 @@ class Attempt:
             return None
         return self.source_q[start + int(np.argmax(speed))]
 
-    def to_carry_pose(self, i: int) -> None:
+    def to_carry_pose(self, i: int, look_point: np.ndarray | None = None) -> None:
         """Before driving, move the torso and arms to the source's carry pose (collision-checked
-        joint path at the current base); skipped, not fatal, when that is not possible."""
+        joint path at the current base); skipped, not fatal, when that is not possible. With
+        ``look_point`` (soft visibility) the carry torso is re-aimed at it by a look-at solve seeded
+        with it (the nearest aiming torso), so the drive starts with the eyes on the target."""
         carry = self.carry_pose(i)
         if carry is None:
             return
         q_goal = self.q_cmd.copy()
         q_goal[self.commanded] = carry[self.commanded]
         q_goal[self.base_idx] = self.q_cmd[self.base_idx]
+        if look_point is not None:
+            with self.tree.timed("base_planning"):
+                aimed = self.kin.solve_look_at(look_point, q_goal, self.rng, options=IKOptions(max_restarts=0))
+            if aimed.rot_err_rad < visibility.gaze_angles(self.kin, q_goal[None], look_point)[0]:
+                q_goal[self.torso_idx] = aimed.q[self.torso_idx]
         moving = np.flatnonzero(np.abs(q_goal - self.q_cmd) > 1e-9)
         moving = moving[np.isin(moving, self.commanded)]
         if moving.size == 0:
@@ -508,10 +515,10 @@ class Attempt:
         if plan.replay is not None:
             self.replay_drive(i, plan)
             return True
-        if self.method.has("retraction"):
-            self.to_carry_pose(i)
         look_object = _look_object(self.phases[i])
         gaze = self.method.has("visibility_navigating") and look_object is not None
+        if self.method.has("retraction"):
+            self.to_carry_pose(i, self.look_point(look_object, {}) if gaze else None)
         node = self.tree.add(plan.node, "base_plan", {"goal": list(plan.base_xyyaw)})
         start = tuple(float(v) for v in self.q_cmd[self.base_idx])
         is_valid = motion.base_validity(self.world, self.q_cmd, self.base_idx)
