@@ -152,7 +152,8 @@ class Attempt:
             return False
         self.sync_world()
         node = self.tree.add(parent, "phase", {"phase": i, "type": phase.type})
-        for executed, plan in enumerate(self.phase_plans(i, node)):
+        executed = 0
+        for plan in self.phase_plans(i, node):
             if executed >= self.config.plans_per_phase:
                 break
             saved, saved_len = self.backend.save_state(), len(self.steps)
@@ -161,6 +162,7 @@ class Attempt:
             saved_checker = copy.deepcopy(self.checker)
             if self.execute(i, plan) and self.solve_phase(i + 1, plan.node):
                 return True
+            executed += len(self.steps) > saved_len  # a plan that failed before simulating is free
             self.backend.restore_state(saved)
             self.steps.truncate(saved_len)
             self.q_cmd, self.grippers = saved_q, saved_grippers
@@ -275,7 +277,7 @@ class Attempt:
                 anode = self.tree.add(bnode, "arm_ik", {"torso": [float(v) for v in q_pre[self.torso_idx]]})
                 # ... then the eyes at the arrival pose (new base, arms as they are now): the pregrasp's
                 # torso if the target is in view from there, else torsos that aim the eyes at it.
-                for q_arrive in self.arrival_candidates(q_pre, look_point):
+                for q_arrive in self.arrival_candidates(i, q_pre, look_point):
                     frac = self.visible_fraction(q_arrive, look_object)
                     verdict = self.visibility.check(frac) if hold_vis else None
                     tnode = self.tree.add(anode, "torso", {"visible": frac, "torso": [float(v) for v in
@@ -347,18 +349,26 @@ class Attempt:
                 out.append(samplers.BaseCandidate(x0 + dx, y0 + dy, yaw0 + dyaw, float("inf"), float("nan"), float("nan")))
         return out
 
-    def arrival_candidates(self, q_pre: np.ndarray, look_point: np.ndarray) -> Iterator[np.ndarray]:
-        """Arrival configurations: base and torso of ``q_pre`` with the arms as they are now, then
-        the same with torsos from look-at solves that aim the eyes at ``look_point``."""
+    def arrival_candidates(self, i: int, q_pre: np.ndarray, look_point: np.ndarray) -> Iterator[np.ndarray]:
+        """Arrival configurations: base and torso of ``q_pre`` with the arms as they will arrive (in
+        the source's carry pose when the method retracts before driving, else as they are now),
+        then the same with torsos from look-at solves that aim the eyes at ``look_point``. Only
+        collision-free ones are yielded (the drive ends in them)."""
         q_arrive = self.q_cmd.copy()
+        carry = self.carry_pose(i) if self.method.has("retraction") else None
+        if carry is not None:
+            for side in self.spec.arms:
+                idx = self.spec.group_indices(f"{side}_arm")
+                q_arrive[idx] = carry[idx]
         q_arrive[self.base_idx] = q_pre[self.base_idx]
         q_arrive[self.torso_idx] = q_pre[self.torso_idx]
-        yield q_arrive
+        if not self.world.in_collision(q_arrive):
+            yield q_arrive
         with self.tree.timed("arm_ik"):
             looks = [q for q in samplers.torso_candidates(self.kin, q_arrive, look_point, self.rng,
                                                          self.config.torso_candidates)
                      if not isinstance(q, samplers.Rejection)]
-        yield from looks
+        yield from (q for q in looks if not self.world.in_collision(q))
 
     def contact_object(self, phase: source.PhaseSegments) -> str | None:
         """The body the grippers touch on purpose in this phase (allowed to collide at contact poses)."""
