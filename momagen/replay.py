@@ -92,7 +92,8 @@ def scene_for_demo(demo: Demo) -> SceneSpec:
 
 
 def backend_config_for(demo: Demo) -> BackendConfig:
-    return BackendConfig.from_dict(dict(demo.attrs.get("backend_config") or {}), where=f"{demo.path}: backend_config")
+    return BackendConfig.from_recorded(dict(demo.attrs.get("backend_config") or {}),
+                                       where=f"{demo.path}: backend_config")
 
 
 def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, video: str | Path | None = None,

@@ -315,10 +315,15 @@ def test_scripted_side_grasp_lifts_the_cup(spec, scene, kin, grasp_mode):
         assert T_cup[2, 3] - z0 >= 0.10
         assert T_cup[2, 2] > math.cos(math.radians(10))  # still upright in the hand
         assert sim.held_object("left") == "cup" and sim.held_object("right") is None
-        assert sim.gripper_width("left") > 0.07  # squeezing the cup, not closed on nothing
-        for finger in spec.arms["left"].finger_links:
-            squeeze = sum(c.normal_force for c in sim.contacts(spec.name, "cup") if c.link_a == finger)
-            assert squeeze == pytest.approx(spec.gripper.max_force, rel=0.15), finger
+        assert sim.gripper_width("left") > 0.07  # on the cup, not closed on nothing
+        if grasp_mode == "physical":  # friction carries the cup: the fingers squeeze with the gripper's force
+            for finger in spec.arms["left"].finger_links:
+                squeeze = sum(c.normal_force for c in sim.contacts(spec.name, "cup") if c.link_a == finger)
+                assert squeeze == pytest.approx(spec.gripper.max_force, rel=0.15), finger
+        else:  # the constraint carries it: the fingers hold where they closed, not pushing into its wall
+            width = sim.gripper_width("left")
+            hold(sim, q_lift, (1, -1), 300)
+            assert sim.gripper_width("left") == pytest.approx(width, abs=1e-3)
         hold(sim, q_lift, (-1, -1), 30)  # open: the cup falls back to the table
         assert sim.held_object("left") is None
         assert sim.object_pose("cup")[2, 3] < z0 + 0.05

@@ -54,8 +54,9 @@ class BackendConfig:
     """Physics rate (Hz); must be an integer multiple of ``control_hz``. Measured in ``demo_room``
     with PyBullet: at 60 Hz with 20 solver iterations a lifted cup stays upright in the hand
     (< 1 degree; a 0.6 kg one < 3 degrees while the base drives) and a control step takes
-    0.7-0.9 ms with the robot moving (1.4-2.3 ms while it squeezes an object); 120 and 240 Hz
-    hold no better and cost about 2x and 4x."""
+    0.7-0.9 ms with the robot moving and every body awake (0.5-0.6 ms once the objects standing
+    on furniture sleep, see ``sleep_after_s``; 1.4-2.3 ms while it squeezes an object); 120 and
+    240 Hz hold no better and cost about 2x and 4x."""
     grasp_mode: str = "physical"
     """``physical``: objects are held by finger friction only. ``assisted``: additionally, a fixed
     joint attaches the object to the palm while the gripper is commanded closed and every finger
@@ -91,6 +92,13 @@ class BackendConfig:
     """Open the simulator's own window (needs a display; used by ``tools/teleop.py``)."""
     assisted_max_force: float = 400.0
     """Largest force (N) the assisted-grasp joint applies to keep the object on the palm."""
+    assisted_hold_fingers: bool = True
+    """Once the assisted-grasp joint holds an object, the fingers stop squeezing and hold where they
+    touched it (squeezing on pushes them through a thin wall, and on release they stay stuck in it)."""
+    sleep_after_s: float = 0.5
+    """A dynamic body at rest this long (s), with no robot link touching it, sleeps until something
+    awake moves it: it is not simulated meanwhile, which removes most of the cost of objects standing
+    on furniture (PyBullet: see ``momagen/sim_backends/pybullet_sleep.py``). 0 keeps every body awake."""
 
     def __post_init__(self) -> None:
         where = "BackendConfig"
@@ -113,7 +121,8 @@ class BackendConfig:
             raise SpecError(where, "contact_erp", f"must be in (0, 1], got {self.contact_erp!r}")
         if not (isinstance(self.solver_iterations, int) and self.solver_iterations >= 1):
             raise SpecError(where, "solver_iterations", f"must be an integer >= 1, got {self.solver_iterations!r}")
-        for name in ("finger_friction", "rolling_friction", "spinning_friction", "finger_spinning_friction"):
+        for name in ("finger_friction", "rolling_friction", "spinning_friction", "finger_spinning_friction",
+                     "sleep_after_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise SpecError(where, name, f"must be a number >= 0, got {value!r}")
@@ -134,6 +143,18 @@ class BackendConfig:
         if unknown:
             raise SpecError(where, sorted(unknown)[0], f"unknown setting; valid ones are {', '.join(sorted(valid))}")
         return cls(**data)
+
+    @classmethod
+    def from_recorded(cls, data: dict[str, Any], where: str = "BackendConfig") -> BackendConfig:
+        """The config a recording ran with, from the complete :meth:`to_dict` it stored: a setting it
+        lacks was added after it was written and takes the value that behaves as before it existed
+        (:data:`RECORDED_BEFORE`), so that old demos still replay exactly."""
+        return cls.from_dict({**RECORDED_BEFORE, **data}, where)
+
+
+RECORDED_BEFORE: dict[str, Any] = {"sleep_after_s": 0.0, "assisted_hold_fingers": False}
+"""Settings added to :class:`BackendConfig` after recordings were made, with the value each
+recording without it ran with."""
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,9 @@ Things about PyBullet that this module works around:
   restore-then-step repeats what followed the save bit for bit. The price is that a save itself
   perturbs the run a little (cached contact points and friction anchors are rebuilt), so a run
   that saves midway is not bit-identical to one that does not.
+* Resting bodies sleep (``BackendConfig.sleep_after_s``; :mod:`momagen.sim_backends.pybullet_sleep`).
+  Bullet's sleep timers cannot be read or set, so saving and restoring also wake every body and
+  zero its timer, with one extra physics step whose motion the restore then overwrites.
 * ``rayTestBatch`` returns one result fewer than asked for a batch of exactly its maximum size,
   and refuses larger ones: rays go in chunks one smaller.
 * Only the TinyRenderer works without a GPU (EGL renders blank images); shadows are off. It
@@ -67,6 +70,7 @@ from momagen.sim_backends.base import (
     mass_properties,
     shapes_volume,
 )
+from momagen.sim_backends.pybullet_sleep import Sleepers
 
 _SCENE_TOKENS = itertools.count(1)
 _FAR_M = 1.0e4  # where _clear_contact_cache parks moving bodies, far from everything
@@ -161,6 +165,7 @@ class PyBulletBackend(SimBackend):
         self._uid_names = {b.uid: name for name, b in self._bodies.items()}
         self._uid_names[self.robot_uid] = self.robot.name
         self._dynamic_uids = {b.uid for b in self._bodies.values() if not b.spec.is_static}
+        self._sleepers = Sleepers(cid, self._dynamic_uids, round(cfg.sleep_after_s * cfg.control_hz))
         self._scene = scene
         self._scene_token = next(_SCENE_TOKENS)
         self._step_count = 0
@@ -308,7 +313,9 @@ class PyBulletBackend(SimBackend):
         np.clip(targets, self._lower, self._upper, out=targets)
         for i, side, idx in self._gripper_slots:
             self._gripper_cmd[side] = min(1.0, max(-1.0, float(a[i])))
-            targets[idx] = self.finger_target(a[i])
+            # An assisted grip holds its fingers where they closed on the object (see _attach).
+            held = side in self._grips and a[i] > 0.0 and self.config.assisted_hold_fingers
+            targets[idx] = self._targets[idx] if held else self.finger_target(a[i])
         self._targets = targets
         if self.config.grasp_mode == "assisted":
             for side in [s for s in self._grips if self._gripper_cmd[s] <= 0.0]:
@@ -332,6 +339,7 @@ class PyBulletBackend(SimBackend):
                     obj = self._touched_by_all_fingers(side)
                     if obj is not None and obj not in {g.obj for g in self._grips.values()}:
                         self._attach(side, obj)
+        self._sleepers.update(uid, [self._bodies[g.obj].uid for g in self._grips.values()])
 
     def _send_targets(self) -> None:
         forces = self._forces
@@ -366,10 +374,14 @@ class PyBulletBackend(SimBackend):
     def _update_squeeze(self) -> None:
         """Switch each gripper between position control and squeezing (see the module docstring):
         it squeezes while every finger touches the same dynamic body short of its target."""
+        if not self._squeezing and all(cmd <= -1.0 for cmd in self._gripper_cmd.values()):
+            return  # every gripper commanded fully open: none can start squeezing
         before = set(self._squeezing)
         q = self.joint_positions()
         now = set()
         for side, (_, pos) in self._fingers.items():
+            if side in self._grips and self.config.assisted_hold_fingers:
+                continue
             short = np.all(self._squeeze_sign * (self._targets[pos] - q[pos]) > _SQUEEZE_SHORT_M)
             if short and self._gripper_cmd[side] > -1.0 and self._touched_by_all_fingers(side) is not None:
                 now.add(side)
@@ -407,6 +419,14 @@ class PyBulletBackend(SimBackend):
                                         physicsClientId=cid)
         p.changeConstraint(constraint, maxForce=self.config.assisted_max_force, physicsClientId=cid)
         self._grips[side] = _Grip(obj, constraint, tuple(frame[0]), tuple(frame[1]))
+        # The constraint carries the object: the fingers stop squeezing and hold where they touch it.
+        # (Squeezing on against a constrained object pushes the fingers through a thin wall, and on
+        # release they are stuck inside it.)
+        if self.config.assisted_hold_fingers:
+            pos = self._fingers[side][1]
+            self._targets[pos] = self.joint_positions()[pos]
+            self._squeezing.discard(side)
+            self._send_targets()
 
     def _release(self, side: str) -> None:
         grip = self._grips.pop(side)
@@ -523,6 +543,7 @@ class PyBulletBackend(SimBackend):
             self._squeezing.clear()
             self._send_targets()
         self._reset_body(body, T)
+        self._sleepers.wake(body.uid)
 
     # ---------------------------------------------------------------- state
     def save_state(self) -> SimState:
@@ -551,6 +572,7 @@ class PyBulletBackend(SimBackend):
             raise MomagenError("restore_state: this state was saved by another backend or before the last load_scene")
         native: _Native = state.native
         cid, uid = self.client, self.robot_uid
+        self._sleepers.reset()  # takes a physics step: everything below is set afterwards
         for side in list(self._grips):
             self._release(side)
         for i, (q, qd) in zip(self._movable, native.joints):
