@@ -14,14 +14,15 @@ from momagen.errors import SpecError, read_yaml
 class GenerationConfig:
     """Budgets and thresholds of one generation run. Times in s, distances in m, angles in rad."""
 
-    max_nodes_per_attempt: int = 400
+    max_nodes_per_attempt: int = 2000
     """Search nodes (sampled candidates of any kind) an attempt may expand before it times out."""
     max_seconds_per_attempt: float = 180.0
     """Wall time an attempt may take before it is classified ``timeout``."""
     base_candidates: int = 200
     """Base poses sampled per navigation (ranked cheaply; IK runs only for the best)."""
-    base_ik_top_k: int = 6
-    """Best-ranked base candidates that go on to torso and arm IK."""
+    base_ik_top_k: int = 40
+    """Best-ranked base candidates that may go on to torso and arm IK, in rank order until one
+    yields a plan (IK costs ~5 ms per candidate; at D1/D2 the best 6 often all fail)."""
     torso_candidates: int = 2
     """Torso (eyes) solutions tried per base candidate."""
     arm_ik_candidates: int = 2
