@@ -174,7 +174,7 @@ class Attempt:
     def sync_world(self) -> None:
         """Planning world = simulator now: dynamic bodies where they are, held objects attached."""
         for side in list(self.world.attached):
-            self.world.detach(side)
+            self.world.detach(side, self.q_cmd)  # placed where the simulator has it just below
         for body in self.scene.bodies:
             if not body.is_static:
                 self.world.set_body_pose(body.name, self.backend.object_pose(body.name))

@@ -1,0 +1,50 @@
+"""Open-loop replay of generated datasets: the share of demos that replay to success.
+
+    python benchmarks/bench_replay.py DIR [DIR ...] [--max-per-file N]
+
+Finds every ``dataset.hdf5`` under the given folders (a search output or an experiment grid),
+replays each demo's actions open loop from its recorded initial scene with the backend settings it
+was made with (``momagen.replay``, in a fresh scene per demo) and prints one JSON object:
+``{demos, succeeded, rate, by_task: {task: [succeeded, demos]}, failures: [{file, demo, reason}]}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from momagen.demo_io import list_demos, load_demo
+from momagen.replay import replay_demo
+from momagen.task import load_task
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("dirs", nargs="+", type=Path)
+    parser.add_argument("--max-per-file", type=int, default=None, help="replay at most N demos of each file")
+    args = parser.parse_args()
+    files = sorted(f for d in args.dirs for f in ([d] if d.is_file() else d.rglob("dataset.hdf5")))
+    tasks: dict[str, object] = {}
+    by_task: dict[str, list[int]] = {}
+    failures = []
+    for path in files:
+        names = list_demos(path)[: args.max_per_file]
+        for i in range(len(names)):
+            demo = load_demo(path, i)
+            name = str(demo.attrs.get("task"))
+            task = tasks.setdefault(name, load_task(name))
+            result = replay_demo(demo, task)
+            counts = by_task.setdefault(name, [0, 0])
+            counts[0] += int(result.success)
+            counts[1] += 1
+            if not result.success:
+                failures.append({"file": str(path), "demo": i, "reason": result.reason})
+    demos = sum(n for _, n in by_task.values())
+    succeeded = sum(s for s, _ in by_task.values())
+    print(json.dumps({"demos": demos, "succeeded": succeeded, "rate": round(succeeded / demos, 4) if demos else None,
+                      "by_task": by_task, "failures": failures}))
+
+
+if __name__ == "__main__":
+    main()
