@@ -312,14 +312,15 @@ class Attempt:
             arms = list(samplers.arm_ik_candidates(self.kin, self.world, rows[-1], side_targets, self.rng, with_torso=False,
                                                    n_seeds=self.config.arm_ik_candidates,
                                                    target_object=self.contact_object(phase), options=LOOSE_IK))
-        last_reason = "no IK candidate"
+        last_reason, found = "no IK candidate", False
         for q_pre in arms:
             if isinstance(q_pre, samplers.Rejection):
                 self.tree.add(node, "arm_ik", {}, "fail", q_pre.reason)
                 last_reason = q_pre.reason
                 continue
+            found = True
             yield PhasePlan(xyyaw, rows[-1].copy(), q_pre, self.tree.add(node, "arm_ik", {}), replay=rows)
-        if not any(not isinstance(q, samplers.Rejection) for q in arms):
+        if not found:
             self.tree.fail("arm_ik", i, f"no arm IK from the replayed source base ({last_reason})", len(self.steps))
 
     def source_pregrasp_step(self, i: int) -> int:
@@ -460,9 +461,7 @@ class Attempt:
     def carry_pose(self, i: int) -> np.ndarray | None:
         """Torso and arms of the source while it drove in phase ``i`` (its fastest base step between
         the phase start and the pregrasp): how the operator carried what it held. None if it did not drive."""
-        phase = self.phases[i]
-        steps = [seg.mp_end_step for seg in phase.arms.values() if seg is not None and _acts(seg)]
-        start, end = phase.start_step, min(steps) if steps else phase.start_step
+        start, end = self.phases[i].start_step, self.source_pregrasp_step(i)
         if end - start < 2:
             return None
         xy = self.source_q[start:end + 1][:, self.base_idx[:2]]
@@ -487,23 +486,12 @@ class Attempt:
                 aimed = self.kin.solve_look_at(look_point, q_goal, self.rng, options=IKOptions(max_restarts=0))
             if aimed.rot_err_rad < visibility.gaze_angles(self.kin, q_goal[None], look_point)[0]:
                 q_goal[self.torso_idx] = aimed.q[self.torso_idx]
-        moving = np.flatnonzero(np.abs(q_goal - self.q_cmd) > 1e-9)
-        moving = moving[np.isin(moving, self.commanded)]
+        moving = self.moving_joints(q_goal)
         if moving.size == 0:
             return
-        lo, hi = self.spec.limits()
-        with self.tree.timed("arm_planning"):
-            result = motion.plan_joints(motion.joint_validity(self.world, self.q_cmd, moving), self.q_cmd[moving],
-                                        q_goal[moving], lo[moving], hi[moving], self.config.arm_plan_time_s,
-                                        int(self.rng.integers(1 << 31)))
+        result = self.follow_joint_path(q_goal, moving)
         if not result.success:
             log.info("phase %d: no path to the source's carry pose (%s); driving as is", i, result.reason)
-            return
-        path = motion.time_parametrize(result.path, self.spec.velocity_limits()[moving], self.backend.control_dt,
-                                       self.config.arm_speed)[1:]
-        qs = np.repeat(self.q_cmd[None], len(path), axis=0)
-        qs[:, moving] = path
-        self.send_q(qs)
 
     def replay_drive(self, i: int, plan: PhasePlan) -> None:
         """Send the replayed base and torso rows open loop (after a short ramp onto the first one);
@@ -527,8 +515,9 @@ class Attempt:
             return True
         look_object = _look_object(self.phases[i])
         gaze = self.method.has("visibility_navigating") and look_object is not None
+        point = self.look_point(look_object, {}) if gaze else None
         if self.method.has("retraction"):
-            self.to_carry_pose(i, self.look_point(look_object, {}) if gaze else None)
+            self.to_carry_pose(i, point)
         node = self.tree.add(plan.node, "base_plan", {"goal": list(plan.base_xyyaw)})
         start = tuple(float(v) for v in self.q_cmd[self.base_idx])
         is_valid = motion.base_validity(self.world, self.q_cmd, self.base_idx)
@@ -543,7 +532,7 @@ class Attempt:
         base_path = result.path
         if gaze:  # face the target while driving where that stays collision free
             with self.tree.timed("base_planning"):
-                base_path = visibility.face_target_path(base_path, self.look_point(look_object, {})[:2], is_valid)
+                base_path = visibility.face_target_path(base_path, point[:2], is_valid)
         path = motion.time_parametrize(base_path, vel, self.backend.control_dt, cfg.drive_speed, yaw_index=2,
                                        max_step=None)[1:]
         if self.recorder is not None:
@@ -557,7 +546,7 @@ class Attempt:
             a = np.linspace(0.0, 1.0, len(qs))[:, None]
             qs[:, self.torso_idx] = (1 - a) * self.q_cmd[self.torso_idx] + a * plan.q_arrive[self.torso_idx]
             with self.tree.timed("base_planning"):  # the base + torso trajectory with the gaze cost
-                qs = visibility.gaze_torso_path(self.kin, qs, self.look_point(look_object, {}), self.rng,
+                qs = visibility.gaze_torso_path(self.kin, qs, point, self.rng,
                                                 self.backend.control_dt)
         start_step = len(self.steps)
         self.send_q(qs)
@@ -583,10 +572,8 @@ class Attempt:
 
     def move_arms(self, i: int, q_goal: np.ndarray, parent: int) -> bool:
         """A collision-free joint path from the commanded configuration to ``q_goal`` (OMPL)."""
-        cfg = self.config
         q_goal = self.same_heading_turns(q_goal)
-        moving = np.flatnonzero(np.abs(q_goal - self.q_cmd) > 1e-9)
-        moving = moving[np.isin(moving, self.commanded)]
+        moving = self.moving_joints(q_goal)
         if moving.size == 0:
             return True
         verdict = self.kinematic.check(self.spec, q_goal, moving)
@@ -594,21 +581,32 @@ class Attempt:
             self.tree.fail("arm_other", i, verdict.reason, len(self.steps))
             return False
         node = self.tree.add(parent, "arm_plan", {"joints": int(moving.size)})
-        lo, hi = self.spec.limits()
-        is_valid = motion.joint_validity(self.world, self.q_cmd, moving)
-        with self.tree.timed("arm_planning"):
-            result = motion.plan_joints(is_valid, self.q_cmd[moving], q_goal[moving], lo[moving], hi[moving],
-                                        cfg.arm_plan_time_s, int(self.rng.integers(1 << 31)))
+        result = self.follow_joint_path(q_goal, moving)
         if not result.success:
             self.tree.set_outcome(node, "fail", result.reason)
             self.tree.fail(result.failure or "arm_plan", i, result.reason, len(self.steps))
-            return False
-        path = motion.time_parametrize(result.path, self.spec.velocity_limits()[moving], self.backend.control_dt,
-                                       cfg.arm_speed)[1:]
-        qs = np.repeat(self.q_cmd[None], len(path), axis=0)
-        qs[:, moving] = path
-        self.send_q(qs)
-        return True
+        return result.success
+
+    def moving_joints(self, q_goal: np.ndarray) -> np.ndarray:
+        """Indices of the position-commanded joints whose ``q_goal`` differs from the commanded q."""
+        moving = np.flatnonzero(np.abs(q_goal - self.q_cmd) > 1e-9)
+        return moving[np.isin(moving, self.commanded)]
+
+    def follow_joint_path(self, q_goal: np.ndarray, moving: np.ndarray) -> motion.PlanResult:
+        """Plan a collision-free path of the joints ``moving`` to ``q_goal`` (OMPL, the others held)
+        and, if one is found, send it within the velocity limits."""
+        lo, hi = self.spec.limits()
+        with self.tree.timed("arm_planning"):
+            result = motion.plan_joints(motion.joint_validity(self.world, self.q_cmd, moving), self.q_cmd[moving],
+                                        q_goal[moving], lo[moving], hi[moving], self.config.arm_plan_time_s,
+                                        int(self.rng.integers(1 << 31)))
+        if result.success:
+            path = motion.time_parametrize(result.path, self.spec.velocity_limits()[moving], self.backend.control_dt,
+                                           self.config.arm_speed)[1:]
+            qs = np.repeat(self.q_cmd[None], len(path), axis=0)
+            qs[:, moving] = path
+            self.send_q(qs)
+        return result
 
     def contact(self, i: int, phase: source.PhaseSegments, sides: list[str], node: int) -> bool:
         """Replay the contact segments of ``sides`` (transformed to where their objects are now)."""

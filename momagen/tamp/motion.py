@@ -195,7 +195,7 @@ def time_parametrize(path: np.ndarray, velocity_limits: np.ndarray, dt: float, s
         raise ValueError("dt, speed_scale and every velocity limit must be positive")
     if max_step is not None:
         cap = np.minimum(cap, (1.0 - 1e-9) * max_step / dt)  # strictly below despite rounding
-    path = _unwrap(path, yaw_index)
+    path = unwrap_yaw(path, yaw_index)
     steps = np.diff(path, axis=0)
     path = path[np.concatenate([[True], np.any(np.abs(steps) > 1e-12, axis=1)])]
     if len(path) == 1:
@@ -289,7 +289,7 @@ def _nominal_time(total: float, ramp_s: float, dt: float) -> np.ndarray:
     return np.clip(tau, 0.0, total)
 
 
-def _unwrap(path: np.ndarray, yaw_index: int | None) -> np.ndarray:
+def unwrap_yaw(path: np.ndarray, yaw_index: int | None) -> np.ndarray:
     """``path`` with column ``yaw_index`` made continuous from its first value (differences wrapped)."""
     if yaw_index is None or len(path) < 2:
         return path
@@ -310,4 +310,4 @@ def _fail(failure: str, reason: str, t0: float, d: int) -> PlanResult:
 
 
 def _done(path: np.ndarray, reason: str, t0: float, yaw_index: int | None = None) -> PlanResult:
-    return PlanResult(True, _unwrap(path, yaw_index), reason, time.perf_counter() - t0, None)
+    return PlanResult(True, unwrap_yaw(path, yaw_index), reason, time.perf_counter() - t0, None)

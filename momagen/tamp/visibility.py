@@ -36,6 +36,7 @@ from momagen.kinematics import IKOptions, Kinematics
 from momagen.robot import CameraSpec, RobotSpec
 from momagen.scene import BodySpec
 from momagen.sim_backends.base import CameraImage, SimBackend
+from momagen.tamp.motion import interpolate_check, unwrap_yaw
 
 RAY_OVERSHOOT_M = 0.01  # rays end this far past their surface point, so that the point's own face is hit
 
@@ -306,8 +307,6 @@ def face_target_path(path: np.ndarray, point_xy: np.ndarray, is_valid: Callable[
     with continuous (unwrapped) headings, for :func:`~momagen.tamp.motion.time_parametrize`,
     which slows the drive where the heading turns fast.
     """
-    from momagen.tamp.motion import interpolate_check  # motion imports nothing of this module's
-
     path = np.asarray(path, float)
     if len(path) < 2:
         return path.copy()
@@ -332,13 +331,7 @@ def face_target_path(path: np.ndarray, point_xy: np.ndarray, is_valid: Callable[
             break
         for k in bad:
             keep[k] = keep[k + 1] = True
-    return _continuous_yaw(out)
-
-
-def _continuous_yaw(path: np.ndarray) -> np.ndarray:
-    path = path.copy()
-    path[1:, 2] = path[0, 2] + np.cumsum(wrap_angle(np.diff(path[:, 2])))
-    return path
+    return unwrap_yaw(out, 2)
 
 
 def gaze_torso_path(kin: Kinematics, q_path: np.ndarray, point_world: np.ndarray, rng: np.random.Generator,
