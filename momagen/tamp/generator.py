@@ -470,28 +470,43 @@ class Attempt:
             return None
         return self.source_q[start + int(np.argmax(speed))]
 
-    def to_carry_pose(self, i: int, look_point: np.ndarray | None = None) -> None:
+    def to_carry_pose(self, i: int) -> None:
         """Before driving, move the torso and arms to the source's carry pose (collision-checked
-        joint path at the current base); skipped, not fatal, when that is not possible. With
-        ``look_point`` (soft visibility) the carry torso is re-aimed at it by a look-at solve seeded
-        with it (the nearest aiming torso), so the drive starts with the eyes on the target."""
+        joint path at the current base); skipped, not fatal, when that is not possible."""
         carry = self.carry_pose(i)
         if carry is None:
             return
         q_goal = self.q_cmd.copy()
         q_goal[self.commanded] = carry[self.commanded]
         q_goal[self.base_idx] = self.q_cmd[self.base_idx]
-        if look_point is not None:
-            with self.tree.timed("base_planning"):
-                aimed = self.kin.solve_look_at(look_point, q_goal, self.rng, options=IKOptions(max_restarts=0))
-            if aimed.rot_err_rad < visibility.gaze_angles(self.kin, q_goal[None], look_point)[0]:
-                q_goal[self.torso_idx] = aimed.q[self.torso_idx]
         moving = self.moving_joints(q_goal)
         if moving.size == 0:
             return
         result = self.follow_joint_path(q_goal, moving)
         if not result.success:
             log.info("phase %d: no path to the source's carry pose (%s); driving as is", i, result.reason)
+
+    def gaze_drive(self, i: int, qs: np.ndarray, q_arrive: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """Soft visibility for the timed drive ``qs``: first turn the torso (at the start base, on a
+        collision-checked path) to aim the eyes at ``point``, or towards the side it will come round
+        from when it is behind (:func:`~.visibility.aim_torso`), then re-aim the torso along the
+        drive, from there to ``q_arrive``'s torso (:func:`~.visibility.gaze_torso_path`). Where
+        that collides, the torso falls back to its straight blend (:func:`~.visibility.clear_gaze_path`)."""
+        with self.tree.timed("base_planning"):
+            bearing = float(visibility.bearings_along(qs, self.base_idx, point[:2])[0])
+            q_aim = self.q_cmd.copy()
+            q_aim[self.torso_idx] = visibility.aim_torso(self.kin, self.q_cmd, point, bearing, self.rng)
+        moving = self.moving_joints(q_aim)
+        if moving.size and not self.follow_joint_path(q_aim, moving).success:
+            log.info("phase %d: no path to aim the eyes before driving", i)
+        a = np.linspace(0.0, 1.0, len(qs))[:, None]
+        qs = qs.copy()
+        qs[:, self.torso_idx] = (1 - a) * self.q_cmd[self.torso_idx] + a * q_arrive[self.torso_idx]
+        with self.tree.timed("base_planning"):
+            aimed = visibility.gaze_torso_path(self.kin, qs, point, self.rng, self.backend.control_dt)
+            max_step = visibility.GazeConfig().velocity_scale * self.spec.velocity_limits()[self.torso_idx] \
+                * self.backend.control_dt
+            return visibility.clear_gaze_path(aimed, qs, self.torso_idx, self.world.in_collision, max_step)
 
     def replay_drive(self, i: int, plan: PhasePlan) -> None:
         """Send the replayed base and torso rows open loop (after a short ramp onto the first one);
@@ -517,7 +532,7 @@ class Attempt:
         gaze = self.method.has("visibility_navigating") and look_object is not None
         point = self.look_point(look_object, {}) if gaze else None
         if self.method.has("retraction"):
-            self.to_carry_pose(i, point)
+            self.to_carry_pose(i)
         node = self.tree.add(plan.node, "base_plan", {"goal": list(plan.base_xyyaw)})
         start = tuple(float(v) for v in self.q_cmd[self.base_idx])
         is_valid = motion.base_validity(self.world, self.q_cmd, self.base_idx)
@@ -541,13 +556,7 @@ class Attempt:
         qs = np.repeat(self.q_cmd[None], len(path), axis=0)
         qs[:, self.base_idx] = path
         if gaze:
-            # The torso goes from its carry pose to the arrival's (which sees the target) along the
-            # drive, and the look-at solves re-aim it in between.
-            a = np.linspace(0.0, 1.0, len(qs))[:, None]
-            qs[:, self.torso_idx] = (1 - a) * self.q_cmd[self.torso_idx] + a * plan.q_arrive[self.torso_idx]
-            with self.tree.timed("base_planning"):  # the base + torso trajectory with the gaze cost
-                qs = visibility.gaze_torso_path(self.kin, qs, point, self.rng,
-                                                self.backend.control_dt)
+            qs = self.gaze_drive(i, qs, plan.q_arrive, point)
         start_step = len(self.steps)
         self.send_q(qs)
         self.nav_steps.append((start_step, len(self.steps), look_object or ""))
