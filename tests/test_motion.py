@@ -65,11 +65,11 @@ def test_interpolate_check_spacing_and_order() -> None:
 
 def test_base_maze_solved_collision_free_and_deterministic() -> None:
     start, goal = (-1.5, 0.0, 0.0), (1.5, 0.0, 2.0)
-    result = plan_base(maze_free, start, goal, MAZE_XY, time_limit_s=2.0, rng_seed=7)
+    result = plan_base(maze_free, start, goal, MAZE_XY, max_checks=40_000, rng_seed=7)
     check_endpoints(result, start, goal, 2)
     assert result.reason == "rrtconnect" and len(result.path) >= 4  # around both walls
     assert path_valid(lambda p: maze_free(*p), result.path, 0.005, 2)
-    again = plan_base(maze_free, start, goal, MAZE_XY, time_limit_s=2.0, rng_seed=7)
+    again = plan_base(maze_free, start, goal, MAZE_XY, max_checks=40_000, rng_seed=7)
     np.testing.assert_array_equal(again.path, result.path)
     traj = time_parametrize(result.path, np.array([0.6, 0.6, 1.2]), dt=0.05, yaw_index=2)
     assert all(maze_free(*p) for p in traj)
@@ -113,17 +113,28 @@ def test_joint_maze_and_unreachable_goal() -> None:
     lo, hi = -np.ones(7), np.ones(7)
     q0, q1 = np.full(7, -0.5), np.full(7, 0.5)
     q0[1] = q1[1] = -0.5
-    result = plan_joints(free, q0, q1, lo, hi, time_limit_s=2.0, rng_seed=3)
+    result = plan_joints(free, q0, q1, lo, hi, max_checks=40_000, rng_seed=3)
     check_endpoints(result, q0, q1)
     assert result.reason == "rrtconnect" and path_valid(free, result.path, 0.005)
     assert np.all(result.path >= lo) and np.all(result.path <= hi)
-    np.testing.assert_array_equal(plan_joints(free, q0, q1, lo, hi, time_limit_s=2.0, rng_seed=3).path, result.path)
+    np.testing.assert_array_equal(plan_joints(free, q0, q1, lo, hi, max_checks=40_000, rng_seed=3).path, result.path)
 
     def caged(q: np.ndarray) -> bool:  # the goal sits inside a closed shell
         return not 0.1 < np.max(np.abs(q - q1)) < 0.2
 
-    failed = plan_joints(caged, q0, q1, lo, hi, time_limit_s=0.2, rng_seed=0)
+    calls = []
+
+    def counted_caged(q: np.ndarray) -> bool:
+        calls.append(q.copy())
+        return caged(q)
+
+    failed = plan_joints(counted_caged, q0, q1, lo, hi, max_checks=2_000, rng_seed=0)
     assert (failed.success, failed.failure) == (False, "arm_plan") and "no path" in failed.reason
+    first, calls[:] = list(calls), []
+    plan_joints(counted_caged, q0, q1, lo, hi, max_checks=2_000, rng_seed=0)
+    # The budget is a count: a search that runs out of it checks the very same states again.
+    assert 2_000 <= len(first) < 2_100 and len(calls) == len(first)
+    np.testing.assert_array_equal(np.array(calls), np.array(first))
 
 
 def test_time_parametrize_limits_waypoints_and_ramps() -> None:
@@ -165,7 +176,7 @@ def test_base_across_apartment(r1: RobotSpec, apartment: CollisionWorld) -> None
     base = r1.group_indices("base")
     is_valid = base_validity(apartment, q, base)
     start, goal = (0.0, 0.0, 0.0), (2.2, -2.5, math.pi / 2)  # south of the dining table, which blocks the line
-    result = plan_base(is_valid, start, goal, ROOM_XY, time_limit_s=5.0, rng_seed=11)
+    result = plan_base(is_valid, start, goal, ROOM_XY, max_checks=100_000, rng_seed=11)
     check_endpoints(result, start, goal, 2)
     assert result.reason == "rrtconnect"
     assert path_valid(lambda p: is_valid(*p), result.path, 0.01, 2)
@@ -173,7 +184,7 @@ def test_base_across_apartment(r1: RobotSpec, apartment: CollisionWorld) -> None
     q_at = np.repeat(q[None], len(traj), axis=0)
     q_at[:, base] = traj
     assert not any(apartment.in_collision(qi) for qi in q_at[::5])
-    again = plan_base(is_valid, start, goal, ROOM_XY, time_limit_s=5.0, rng_seed=11)
+    again = plan_base(is_valid, start, goal, ROOM_XY, max_checks=100_000, rng_seed=11)
     np.testing.assert_array_equal(again.path, result.path)
 
 

@@ -260,6 +260,38 @@ def test_bimanual_arm_ik(spec, kin, world, poses):
         assert pos_err <= 1e-3 and rot_err <= math.radians(1.0)
 
 
+def test_arm_ik_keeps_a_holding_arm_where_it_holds(spec, kin):
+    """One arm reaches with the torso while the other only holds: with ``hold`` the holding hand
+    stays at its pose (as if carrying a pan clear of the counter); without, it goes where the new
+    torso takes it; where keeping it is impossible, the holding arm is left as it is instead."""
+    q = spec.keyframe_q("untucked", (0.0, 0.0, 0.0))
+    T_left, T_right = kin.fk(q, spec.arms["left"].eef_frame), kin.fk(q, spec.arms["right"].eef_frame)
+    world = CollisionWorld(spec)
+    left, right, torso = spec.group_indices("left_arm"), spec.group_indices("right_arm"), spec.group_indices("torso")
+
+    def solve(offset, hold):
+        reach = {"left": [make_T(offset) @ T_left]}
+        sols = [s for s in arm_ik_candidates(kin, world, q, reach, np.random.default_rng(0), True, 2, hold=hold)
+                if not isinstance(s, Rejection)]
+        for sol in sols:
+            assert pose_error(kin.fk(sol, spec.arms["left"].eef_frame), reach["left"][0])[0] <= 1e-3
+        return sols
+
+    held, free = solve((0.1, 0.2, 0.0), {"right": T_right}), solve((0.1, 0.2, 0.0), None)
+    assert held and free
+    assert np.max(np.abs(held[0][torso] - q[torso])) > 0.05  # the torso did move
+    for sol in held:
+        pos_err, rot_err = pose_error(kin.fk(sol, spec.arms["right"].eef_frame), T_right)
+        assert pos_err <= 1e-3 and rot_err <= math.radians(1.0)
+    assert pose_error(kin.fk(free[0], spec.arms["right"].eef_frame), T_right)[0] > 0.01
+    np.testing.assert_array_equal(free[0][right], q[right])
+    # Far and low, the bent torso would meet the holding elbow: the arm stays as it was.
+    fallback = solve((0.25, 0.15, -0.25), {"right": T_right})
+    assert fallback and not world.in_collision(fallback[0])
+    np.testing.assert_array_equal(fallback[0][right], q[right])
+    assert np.max(np.abs(fallback[0][left] - q[left])) > 0.05
+
+
 # ---------------------------------------------------------------------------------------------- gate
 def test_gate(spec, kin, world, sim, poses, look):
     at_table = spec.keyframe_q("untucked", SOURCE_BASE)

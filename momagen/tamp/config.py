@@ -37,8 +37,11 @@ class GenerationConfig:
     phase (each execution costs simulation time; IK and planning failures do not count)."""
     visibility_points: int = 48
     """Points sampled on the target's surface for ray-cast visibility."""
-    base_plan_time_s: float = 2.0
-    arm_plan_time_s: float = 1.0
+    base_plan_checks: int = 40_000
+    """OMPL budget of one base path, in validity checks (about 2 s here): a count, unlike a time
+    limit, gives the same plan on any machine and under any load."""
+    arm_plan_checks: int = 20_000
+    """OMPL budget of one arm (and torso) path, in validity checks (about 1 s here)."""
     drive_speed: float = 0.7
     """Fraction of the base velocity limits used when executing a base path."""
     arm_speed: float = 0.6

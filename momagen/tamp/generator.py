@@ -268,7 +268,8 @@ class Attempt:
             with self.tree.timed("arm_ik"):
                 arms = list(samplers.arm_ik_candidates(self.kin, self.world, q_base, side_targets, self.rng,
                                                        with_torso=True, n_seeds=cfg.arm_ik_candidates,
-                                                       target_object=target_object, options=LOOSE_IK))
+                                                       target_object=target_object, options=LOOSE_IK,
+                                                       hold=self.holding_poses(i, q_base)))
             for q_pre in arms:
                 if isinstance(q_pre, samplers.Rejection):
                     self.tree.add(bnode, "arm_ik", {}, "fail", q_pre.reason)
@@ -293,6 +294,16 @@ class Attempt:
         if yielded == 0:
             self.tree.fail("base_ik", i, f"no arm IK with the target in view from {len(candidates)} ranked base poses "
                                          f"(last: {last_reason})", len(self.steps))
+
+    def holding_poses(self, i: int, q_base: np.ndarray) -> dict[str, np.ndarray]:
+        """Eef poses at ``q_base``'s base for the arms that only hold an object in phase ``i``: where
+        the source held it relative to its base at the pregrasp (clear of the furniture it reached over)."""
+        q_src = self.source_pregrasp_q(i)
+        T_world_base = T_from_xyyaw(*q_base[self.base_idx])
+        T_base_src = T_inv(T_from_xyyaw(*q_src[self.base_idx]))
+        return {side: T_world_base @ T_base_src @ self.kin.fk(q_src, self.spec.arms[side].eef_frame)
+                for side, seg in self.phases[i].arms.items()
+                if seg is not None and not _acts(seg) and self.backend.held_object(side) is not None}
 
     def replay_plans(self, i: int, parent: int, side_targets: dict[str, list[np.ndarray]]) -> Iterator[PhasePlan]:
         """MimicGen-style navigation: the source's base and torso from the phase start to its
@@ -537,7 +548,7 @@ class Attempt:
         start = tuple(float(v) for v in self.q_cmd[self.base_idx])
         is_valid = motion.base_validity(self.world, self.q_cmd, self.base_idx)
         with self.tree.timed("base_planning"):
-            result = motion.plan_base(is_valid, start, plan.base_xyyaw, self.room_bounds(), cfg.base_plan_time_s,
+            result = motion.plan_base(is_valid, start, plan.base_xyyaw, self.room_bounds(), cfg.base_plan_checks,
                                       int(self.rng.integers(1 << 31)))
         if not result.success:
             self.tree.set_outcome(node, "fail", result.reason)
@@ -607,7 +618,7 @@ class Attempt:
         lo, hi = self.spec.limits()
         with self.tree.timed("arm_planning"):
             result = motion.plan_joints(motion.joint_validity(self.world, self.q_cmd, moving), self.q_cmd[moving],
-                                        q_goal[moving], lo[moving], hi[moving], self.config.arm_plan_time_s,
+                                        q_goal[moving], lo[moving], hi[moving], self.config.arm_plan_checks,
                                         int(self.rng.integers(1 << 31)))
         if result.success:
             path = motion.time_parametrize(result.path, self.spec.velocity_limits()[moving], self.backend.control_dt,

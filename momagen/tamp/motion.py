@@ -14,8 +14,9 @@ Determinism: OMPL 2.0.1 exposes ``ou.RNG.setSeed``. It reseeds the generator fro
 OMPL ``RNG`` instance draws its seed, so calling it right before building a fresh
 :class:`og.SimpleSetup` and planner makes RRTConnect and the simplifier repeat exactly for the same
 inputs and seed (OMPL logs "random number generation already started" for every reseed after the
-first; that message is muted here). A run that hits its time limit is not repeatable, and planning
-from several threads at once shares the one seed generator.
+first; that message is muted here). Budgets are counts of validity checks, not seconds, so a
+search that runs out of budget repeats too; planning from several threads at once shares the one
+seed generator.
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ def interpolate_check(is_valid: Callable[[np.ndarray], bool], a: np.ndarray, b: 
 
 def plan_base(is_valid_xyyaw: Callable[[float, float, float], bool], start_xyyaw: Sequence[float],
               goal_xyyaw: Sequence[float], bounds_xy: tuple[tuple[float, float], tuple[float, float]],
-              time_limit_s: float = 2.0, rng_seed: int = 0, resolution_m: float = 0.02) -> PlanResult:
+              max_checks: int = 40_000, rng_seed: int = 0, resolution_m: float = 0.02) -> PlanResult:
     """Plan the base in SE(2) from ``start_xyyaw`` to ``goal_xyyaw`` (m, m, rad).
 
     ``is_valid_xyyaw(x, y, yaw)`` is True where the robot (in its driving pose, holding what it
@@ -117,14 +118,14 @@ def plan_base(is_valid_xyyaw: Callable[[float, float, float], bool], start_xyyaw
     def from_state(s: ob.State) -> np.ndarray:
         return np.array([s.getX(), s.getY(), s.getYaw()])
 
-    path = _ompl_solve(space, to_state, from_state, valid, start, goal, time_limit_s, rng_seed, resolution_m)
+    path = _ompl_solve(space, to_state, from_state, valid, start, goal, max_checks, rng_seed, resolution_m)
     if path is None:
-        return _fail("base_plan", f"no path found in {time_limit_s:.2f} s", t0, 3)
+        return _fail("base_plan", f"no path found within {max_checks} validity checks", t0, 3)
     return _done(path, "rrtconnect", t0, yaw_index=2)
 
 
 def plan_joints(is_valid_q: Callable[[np.ndarray], bool], q_start: np.ndarray, q_goal: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray, time_limit_s: float = 1.0, rng_seed: int = 0, resolution_rad: float = 0.02,
+                upper: np.ndarray, max_checks: int = 20_000, rng_seed: int = 0, resolution_rad: float = 0.02,
                 try_direct: bool = True) -> PlanResult:
     """Plan d joints (rad or m) from ``q_start`` to ``q_goal`` within [``lower``, ``upper``].
 
@@ -168,9 +169,9 @@ def plan_joints(is_valid_q: Callable[[np.ndarray], bool], q_start: np.ndarray, q
     def from_state(s: ob.State) -> np.ndarray:
         return np.array([s[i] for i in range(d)])
 
-    path = _ompl_solve(space, to_state, from_state, valid, start, goal, time_limit_s, rng_seed, resolution_rad)
+    path = _ompl_solve(space, to_state, from_state, valid, start, goal, max_checks, rng_seed, resolution_rad)
     if path is None:
-        return _fail("arm_plan", f"no path found in {time_limit_s:.2f} s", t0, d)
+        return _fail("arm_plan", f"no path found within {max_checks} validity checks", t0, d)
     return _done(path, "rrtconnect", t0)
 
 
@@ -237,11 +238,20 @@ def joint_validity(world: CollisionWorld, q_template: np.ndarray, indices: np.nd
 
 def _ompl_solve(space: ob.StateSpace, to_state: Callable[[ob.State, np.ndarray], None],
                 from_state: Callable[[ob.State], np.ndarray], valid: Callable[[np.ndarray], bool], start: np.ndarray,
-                goal: np.ndarray, time_limit_s: float, seed: int, resolution: float) -> np.ndarray | None:
-    """RRTConnect, then the rope shortcut, in a fresh seeded SimpleSetup; waypoints (N, d) or None."""
+                goal: np.ndarray, max_checks: int, seed: int, resolution: float) -> np.ndarray | None:
+    """RRTConnect, then the rope shortcut, in a fresh seeded SimpleSetup; waypoints (N, d) or None.
+
+    RRTConnect stops after ``max_checks`` state validity checks rather than after a time: a count
+    ends at the same point of the same search on any machine and under any load, a clock does not."""
     _seed_ompl(seed)
+    checks = [0]
+
+    def counted(s: ob.State) -> bool:
+        checks[0] += 1
+        return valid(from_state(s))
+
     setup = og.SimpleSetup(space)
-    setup.setStateValidityChecker(lambda s: valid(from_state(s)))
+    setup.setStateValidityChecker(counted)
     si = setup.getSpaceInformation()
     si.setStateValidityCheckingResolution(resolution / space.getMaximumExtent())
     a, b = space.allocState(), space.allocState()
@@ -249,7 +259,7 @@ def _ompl_solve(space: ob.StateSpace, to_state: Callable[[ob.State, np.ndarray],
     to_state(b, goal)
     setup.setStartAndGoalStates(a, b)
     setup.setPlanner(og.RRTConnect(si))
-    setup.solve(float(time_limit_s))
+    setup.solve(ob.PlannerTerminationCondition(lambda: checks[0] >= max_checks))
     if not setup.haveExactSolutionPath():
         return None
     solution = setup.getSolutionPath()

@@ -351,6 +351,20 @@ def _solve(kin: Kinematics, sides: list[str], poses: dict[str, np.ndarray], seed
     return result, ""  # type: ignore[return-value]
 
 
+def _pregrasp(kin: Kinematics, world: CollisionWorld, poses: dict[str, np.ndarray], seed: np.ndarray,
+              rng: np.random.Generator, with_torso: bool, options: IKOptions, i: int) -> np.ndarray | Rejection:
+    """The pregrasp solve of one seed (number ``i``) for the eef poses ``poses``, collision-checked."""
+    result, failed = _solve(kin, [s for s in kin.spec.arms if s in poses], poses, seed, rng, with_torso, options)
+    if failed:
+        return Rejection("arm_ik", f"pregrasp of the {failed} arm: {result.reason}",
+                         {"seed": i, "pos_err_m": result.pos_err_m, "rot_err_rad": result.rot_err_rad})
+    report = world.check(result.q)
+    if report.in_collision:
+        pairs = report.self_pairs + report.scene_pairs + report.attached_pairs
+        return Rejection("arm_collision", f"pregrasp configuration collides: {pairs[:4]}", {"seed": i, "pairs": pairs})
+    return result.q
+
+
 def _contact_pairs(world: CollisionWorld, sides: list[str], target_object: str) -> set[frozenset[str]]:
     """Pairs that may touch at contact poses: the acting grippers' palm and fingers, and what they hold,
     against the target object."""
@@ -362,7 +376,8 @@ def _contact_pairs(world: CollisionWorld, sides: list[str], target_object: str) 
 
 def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, side_targets: dict[str, list[np.ndarray]],
                       rng: np.random.Generator, with_torso: bool, n_seeds: int, *, target_object: str | None = None,
-                      max_contacts: int = 3, options: IKOptions | None = None) -> Iterator[np.ndarray | Rejection]:
+                      max_contacts: int = 3, options: IKOptions | None = None,
+                      hold: dict[str, np.ndarray] | None = None) -> Iterator[np.ndarray | Rejection]:
     """Full configurations at the pregrasp for which every subsampled contact pose is reachable too.
 
     ``side_targets[side]`` is that arm's pregrasp ``T_world_eef`` first, then its contact poses; up
@@ -375,7 +390,11 @@ def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, sid
     one IK branch. The pregrasp must be collision-free (``world.check``); at contact poses, the
     collision pairs between the acting grippers (palm, fingers, held bodies) and ``target_object``
     are ignored, because contact touches the object on purpose; without ``target_object``
-    contact poses are not collision-checked. Distinct solutions are yielded; every failed seed is a
+    contact poses are not collision-checked. ``hold`` maps arms that only hold an object in this
+    phase to the eef pose ``T_world_eef`` they keep at the pregrasp: with ``with_torso`` they are
+    solved with the acting arms, so that a torso turned for the acting arm does not push the held
+    object into the furniture; a seed for which that fails (often the elbow meets the bent torso)
+    is solved again with those arms left as they are in ``q``. Distinct solutions are yielded; every failed seed is a
     :class:`Rejection` (``arm_ik``, ``arm_collision``, ``contact_ik``, ``contact_collision``).
     """
     spec = kin.spec
@@ -387,6 +406,9 @@ def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, sid
     contacts = {s: list(side_targets[s][1:]) for s in sides}
     n_contacts = max(len(c) for c in contacts.values())
     picks = _spread(n_contacts, max_contacts)
+    hold = {s: T for s, T in (hold or {}).items() if s not in sides} if with_torso else {}
+    acting = {s: side_targets[s][0] for s in sides}
+    variants = [acting | hold, acting] if hold else [acting]  # held arms kept first, else left as they are
     moving = np.concatenate([spec.group_indices(f"{s}_arm") for s in sides]
                             + ([spec.group_indices("torso")] if with_torso else []))
     lo, hi = spec.limits(tuple(spec.joint_names[i] for i in moving))
@@ -397,16 +419,12 @@ def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, sid
         seed = np.array(q, float)
         if i >= 1:
             seed[moving] = untucked[moving] if i == 1 else np.clip(untucked[moving] + rng.normal(0.0, 0.4, len(moving)), lo, hi)
-        result, failed = _solve(kin, sides, {s: side_targets[s][0] for s in sides}, seed, rng, with_torso, options)
-        if failed:
-            yield Rejection("arm_ik", f"pregrasp of the {failed} arm: {result.reason}",
-                            {"seed": i, "pos_err_m": result.pos_err_m, "rot_err_rad": result.rot_err_rad})
-            continue
-        q_pre = result.q
-        report = world.check(q_pre)
-        if report.in_collision:
-            pairs = report.self_pairs + report.scene_pairs + report.attached_pairs
-            yield Rejection("arm_collision", f"pregrasp configuration collides: {pairs[:4]}", {"seed": i, "pairs": pairs})
+        for targets in variants:
+            q_pre = _pregrasp(kin, world, targets, seed, rng, with_torso, options, i)
+            if not isinstance(q_pre, Rejection):
+                break
+        if isinstance(q_pre, Rejection):
+            yield q_pre
             continue
         q_k, failure = q_pre, None
         for k in picks:
@@ -428,7 +446,7 @@ def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, sid
         if failure is not None:
             yield failure
             continue
-        if _distinct(q_pre, found, moving, 1e-2):
+        if _distinct(q_pre, found, np.concatenate([moving] + [spec.group_indices(f"{s}_arm") for s in hold]), 1e-2):
             found.append(q_pre)
             yield q_pre
 
