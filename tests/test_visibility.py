@@ -249,6 +249,9 @@ def test_gaze_torso_path_aims_the_eyes_within_limits(spec, kin):
     before, after = gaze_angles(kin, q_path, point), gaze_angles(kin, out, point)
     assert after.mean() < 0.5 * before.mean()
     assert np.mean(after < math.radians(5)) > 0.3 and np.all(before > math.radians(30))
+    # Where every re-aimed row would collide, the torso keeps the path's own.
+    blocked = gaze_torso_path(kin, q_path, point, np.random.default_rng(0), dt, cfg, collides=lambda q: True)
+    np.testing.assert_array_equal(blocked, q_path)
 
 
 def _eyes_bearing(kin, q):

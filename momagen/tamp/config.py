@@ -38,10 +38,11 @@ class GenerationConfig:
     visibility_points: int = 48
     """Points sampled on the target's surface for ray-cast visibility."""
     base_plan_checks: int = 40_000
-    """OMPL budget of one base path, in validity checks (about 2 s here): a count, unlike a time
-    limit, gives the same plan on any machine and under any load."""
+    """OMPL budget of one base path, in validity checks (about 1.7 s at the ~24 000 checks/s
+    measured on an apartment base problem): a count, unlike a time limit, gives the same plan on
+    any machine and under any load."""
     arm_plan_checks: int = 20_000
-    """OMPL budget of one arm (and torso) path, in validity checks (about 1 s here)."""
+    """OMPL budget of one arm (and torso) path, in validity checks (half the base budget)."""
     drive_speed: float = 0.7
     """Fraction of the base velocity limits used when executing a base path."""
     arm_speed: float = 0.6

@@ -514,10 +514,8 @@ class Attempt:
         qs = qs.copy()
         qs[:, self.torso_idx] = (1 - a) * self.q_cmd[self.torso_idx] + a * q_arrive[self.torso_idx]
         with self.tree.timed("base_planning"):
-            aimed = visibility.gaze_torso_path(self.kin, qs, point, self.rng, self.backend.control_dt)
-            max_step = visibility.GazeConfig().velocity_scale * self.spec.velocity_limits()[self.torso_idx] \
-                * self.backend.control_dt
-            return visibility.clear_gaze_path(aimed, qs, self.torso_idx, self.world.in_collision, max_step)
+            return visibility.gaze_torso_path(self.kin, qs, point, self.rng, self.backend.control_dt,
+                                              collides=self.world.in_collision)
 
     def replay_drive(self, i: int, plan: PhasePlan) -> None:
         """Send the replayed base and torso rows open loop (after a short ramp onto the first one);

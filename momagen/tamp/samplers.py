@@ -394,8 +394,9 @@ def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, sid
     phase to the eef pose ``T_world_eef`` they keep at the pregrasp: with ``with_torso`` they are
     solved with the acting arms, so that a torso turned for the acting arm does not push the held
     object into the furniture; a seed for which that fails (often the elbow meets the bent torso)
-    is solved again with those arms left as they are in ``q``. Distinct solutions are yielded; every failed seed is a
-    :class:`Rejection` (``arm_ik``, ``arm_collision``, ``contact_ik``, ``contact_collision``).
+    is solved again with those arms left as they are in ``q``. Distinct solutions are yielded;
+    every failed seed is a :class:`Rejection` (``arm_ik``, ``arm_collision``, ``contact_ik``,
+    ``contact_collision``).
     """
     spec = kin.spec
     sides = [s for s in spec.arms if side_targets.get(s)]
@@ -412,6 +413,7 @@ def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, sid
     moving = np.concatenate([spec.group_indices(f"{s}_arm") for s in sides]
                             + ([spec.group_indices("torso")] if with_torso else []))
     lo, hi = spec.limits(tuple(spec.joint_names[i] for i in moving))
+    solved = np.concatenate([moving] + [spec.group_indices(f"{s}_arm") for s in hold])  # what tells solutions apart
     untucked = spec.keyframe_q("untucked")
     allowed = _contact_pairs(world, sides, target_object) if target_object else set()
     found: list[np.ndarray] = []
@@ -446,7 +448,7 @@ def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, sid
         if failure is not None:
             yield failure
             continue
-        if _distinct(q_pre, found, np.concatenate([moving] + [spec.group_indices(f"{s}_arm") for s in hold]), 1e-2):
+        if _distinct(q_pre, found, solved, 1e-2):
             found.append(q_pre)
             yield q_pre
 

@@ -409,7 +409,8 @@ def aim_torso(kin: Kinematics, q_seed: np.ndarray, point_world: np.ndarray, bear
 
 
 def gaze_torso_path(kin: Kinematics, q_path: np.ndarray, point_world: np.ndarray, rng: np.random.Generator,
-                    dt_s: float, config: GazeConfig | None = None) -> np.ndarray:
+                    dt_s: float, config: GazeConfig | None = None,
+                    collides: Callable[[np.ndarray], bool] | None = None) -> np.ndarray:
     """``q_path`` (T, n) with the torso re-aimed at ``point_world`` along the way (soft visibility).
 
     Look-at solves every ``config.stride`` waypoints, each seeded with the previous solution so the
@@ -420,7 +421,8 @@ def gaze_torso_path(kin: Kinematics, q_path: np.ndarray, point_world: np.ndarray
     ``dt_s`` per waypoint, starting and ending on ``q_path``'s first and last torso configurations
     (:func:`track_within_limits`), smoothed by a moving average and kept within the joint limits. Not
     calling it switches the soft constraint off. A look-at that does not improve on its seed keeps
-    the seed (the gaze is a cost, not a constraint); collisions are the caller's concern.
+    the seed (the gaze is a cost, not a constraint). With ``collides`` (a full configuration ->
+    bool), rows where the re-aimed torso collides keep ``q_path``'s torso (:func:`clear_gaze_path`).
     """
     cfg = config or GazeConfig()
     q_path = np.asarray(q_path, float)
@@ -450,7 +452,7 @@ def gaze_torso_path(kin: Kinematics, q_path: np.ndarray, point_world: np.ndarray
         smooth[0], smooth[-1] = torso[0], torso[-1]
         torso = _limit_steps(smooth, max_step)
     out[:, idx] = np.clip(torso, lo, hi)
-    return out
+    return out if collides is None else clear_gaze_path(out, q_path, idx, collides, max_step)
 
 
 def clear_gaze_path(gaze: np.ndarray, plain: np.ndarray, idx: np.ndarray, collides: Callable[[np.ndarray], bool],
