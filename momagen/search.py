@@ -93,7 +93,8 @@ def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: 
                        config: GenerationConfig) -> tuple[Demo | None, float, str]:
     """Re-run ``demo``'s actions open loop from its initial scene (no saves), record that run, and
     measure the paper's navigation visibility on it: the fraction of navigation frames (every
-    ``nav_visibility_every``-th is rendered) whose eyes segmentation shows the target."""
+    ``nav_visibility_every``-th is rendered, at the eyes camera's resolution) whose eyes segmentation
+    shows the target."""
     backend.load_scene(scene_from_data(demo.scene))
     checker = make_checker(task)
     checker.reset(backend)
@@ -104,10 +105,9 @@ def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: 
             if target:
                 nav_frames[t] = target
     seen = []
-    size = config.nav_visibility_size
     for t, action in enumerate(demo.actions):
         if t in nav_frames:
-            image = backend.render(task.robot.head_camera, size, size)
+            image = backend.render(task.robot.head_camera)
             seen.append(visibility.segmentation_visible(image, backend.object_id(nav_frames[t])))
         recorder.record(action)
         checker.update(backend)

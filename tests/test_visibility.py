@@ -34,6 +34,7 @@ from momagen.tamp.visibility import (
     project,
     segmentation_pixels,
     segmentation_visible,
+    sightlines,
     track_within_limits,
     transform_points,
     visible_fraction,
@@ -95,6 +96,18 @@ def _points(sim, n: int = 400, seed: int = 0) -> np.ndarray:
 
 def _view(sim, cam, T_world_camera):
     return sim.render_view(T_world_camera, cam.fov_y_deg, W, H, cam.near, cam.far)
+
+
+def test_sightlines_are_blocked_by_the_screen_only_where_it_stands(sim):
+    eyes = np.array([EYE, (0.0, 1.5, 1.0), (0.0, -1.5, 1.0)])
+    oid = sim.object_id("target")
+    try:
+        _screen(sim, None)
+        assert sightlines(sim, eyes, _points(sim, 64), oid).tolist() == [True, True, True]
+        _screen(sim, 0.3)  # covers y in [-0.7, 0.3] at x = 0.9: the straight view, and the view from -y
+        assert sightlines(sim, eyes, _points(sim, 64), oid).tolist() == [False, True, False]
+    finally:
+        _screen(sim, None)
 
 
 # ---------------------------------------------------------------------------------------------- surfaces

@@ -51,10 +51,15 @@ class GenerationConfig:
     """Task-space interpolation (``approach: interpolate`` methods): metres per control step."""
     interpolation_step_rad: float = 0.02
     """... and radians of eef rotation per control step."""
-    nav_visibility_every: int = 3
-    """Render the eyes camera on every k-th navigation frame for the paper's visibility metric."""
-    nav_visibility_size: int = 96
-    """Resolution (px) of those renders; the metric only needs > 0 pixels of the target."""
+    route_cell_m: float = 0.1
+    """Cell size of the grid on which a base route that keeps the target in sight is searched
+    (:mod:`~momagen.tamp.routes`) when the planned path runs where the target is hidden."""
+    route_hidden_weight: float = 3.0
+    """Extra cost of a metre driven with the target hidden, over the metre itself: a detour of up
+    to this many metres is worth one metre of the target in sight."""
+    nav_visibility_every: int = 5
+    """Render the eyes camera (at its own resolution) on every k-th navigation frame for the
+    paper's visibility metric."""
     replay_check: bool = True
     """Re-run every successful demo open loop from its initial state and keep that run: the dataset
     then replays exactly (a saved-and-restored search run can differ slightly from a plain one)."""

@@ -19,19 +19,19 @@ from __future__ import annotations
 import copy
 import logging
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from momagen.collision import CollisionWorld
 from momagen.demo_io import Demo, StepRecorder
-from momagen.geometry import T_from_xyyaw, T_inv
+from momagen.geometry import T_from_xyyaw, T_inv, wrap_angle
 from momagen.kinematics import IKOptions, Kinematics
 from momagen.predicates import make_checker
 from momagen.scene import SceneSpec
 from momagen.sim_backends import SimBackend
-from momagen.tamp import contact, motion, samplers, source, visibility
+from momagen.tamp import contact, motion, routes, samplers, source, visibility
 from momagen.tamp.config import GenerationConfig
 from momagen.tamp.constraints import (
     BimanualTiming,
@@ -100,6 +100,7 @@ class Attempt:
         self.visibility = VisibilityManipulating(config.visibility_threshold)
         self.timing = BimanualTiming()
         self.nav_steps: list[tuple[int, int, str]] = []
+        self.grids: dict[tuple, routes.SightGrid] = {}
         self.marks: list[dict[str, tuple[int, int, int]]] = []
 
     # ------------------------------------------------------------------ running
@@ -497,6 +498,105 @@ class Attempt:
         if not result.success:
             log.info("phase %d: no path to the source's carry pose (%s); driving as is", i, result.reason)
 
+    def sighted_path(self, i: int, node: int, path: np.ndarray, point: np.ndarray, obj: str,
+                     is_valid: Callable[[float, float, float], bool]) -> np.ndarray:
+        """Soft visibility of the base path (:mod:`~.routes`): when the target is hidden from more
+        than one cell of the planned ``path``, the cheapest route on the sight grid (headings towards
+        the target, segments the grid's cells do not clear re-planned) replaces the path if it costs
+        less. A ``base_route`` search node records both."""
+        cfg = self.config
+        grid = self.sight_grid(i, obj, point)
+        if np.count_nonzero(~grid.seen_at(routes.densify(path[:, :2], cfg.route_cell_m))) <= 1:
+            return path
+        yaw_offset = wrap_angle(float(path[-1, 2]) - math.atan2(point[1] - path[-1, 1], point[0] - path[-1, 0]))
+
+        def valid(p: np.ndarray) -> bool:
+            return bool(is_valid(float(p[0]), float(p[1]), float(p[2])))
+
+        w = cfg.route_hidden_weight
+        before = routes.hidden_length(path[:, :2], grid)
+        values = {"length_m": round(before[0], 2), "hidden_m": round(before[1], 2)}
+        route = routes.grid_route(grid, path[0, :2], path[-1, :2], w)
+        if route is None:
+            self.tree.add(node, "base_route", values, "kept", "start and goal not connected on the sight grid")
+            return path
+        facing = lambda xy: _facing(xy, point, yaw_offset)  # noqa: E731
+        route = routes.shortcut(route, grid, w, lambda a, b: motion.interpolate_check(
+            valid, facing(a)[0], facing(b)[0], 2 * motion.BASE_RESOLUTION_M, yaw_index=2))
+        waypoints = facing(route)
+        waypoints[0], waypoints[-1] = path[0], path[-1]
+        # The grid cleared the base link alone; a waypoint where the driving robot collides is dropped.
+        waypoints = waypoints[[0, *(k for k in range(1, len(waypoints) - 1) if valid(waypoints[k])), len(waypoints) - 1]]
+        pieces = [waypoints[:1]]
+        for k in range(1, len(waypoints)):  # straight segments; where one collides, OMPL from there to the goal
+            a, b = waypoints[k - 1], waypoints[k]
+            if motion.interpolate_check(valid, a, b, motion.BASE_RESOLUTION_M, yaw_index=2):
+                pieces.append(b[None])
+                continue
+            piece = motion.plan_base(is_valid, a, path[-1], self.room_bounds(), cfg.base_plan_checks // 2,
+                                     int(self.rng.integers(1 << 31)))
+            if not piece.success:
+                self.tree.add(node, "base_route", values, "kept", f"no path from the route to the goal: {piece.reason}")
+                return path
+            pieces.append(piece.path[1:])
+            break
+        new = motion.unwrap_yaw(np.concatenate(pieces), 2)
+        after = routes.hidden_length(new[:, :2], grid)
+        values.update(route_length_m=round(after[0], 2), route_hidden_m=round(after[1], 2))
+        if after[0] + w * after[1] >= before[0] + w * before[1]:
+            self.tree.add(node, "base_route", values, "kept", "the planned path costs no more")
+            return path
+        self.tree.add(node, "base_route", values)
+        return new
+
+    def sight_grid(self, i: int, obj: str, point: np.ndarray) -> routes.SightGrid:
+        """The room's sight grid of ``obj`` for phase ``i``'s drive from the base as it is now (cached
+        per start and object): a cell is free where the robot in its driving pose (the source's carry
+        pose when the method retracts) clears the scene facing ``point``."""
+        key = (i, obj, *np.round(self.q_cmd[self.base_idx], 3))
+        if key not in self.grids:
+            q_drive = self.q_cmd.copy()
+            carry = self.carry_pose(i) if self.method.has("retraction") else None
+            if carry is not None:
+                q_drive[self.commanded] = carry[self.commanded]
+                q_drive[self.base_idx] = self.q_cmd[self.base_idx]
+            is_valid = motion.base_validity(self.world, q_drive, self.base_idx)
+            free = lambda xy: np.array([is_valid(*p) for p in _facing(xy, point)], bool)  # noqa: E731
+            self.grids[key] = routes.sight_grid(self.room_bounds(), self.config.route_cell_m, free,
+                                                self.sightline_fn(q_drive, obj, point))
+        return self.grids[key]
+
+    def sightline_fn(self, q_drive: np.ndarray, obj: str, point: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """``seen(xy)``: whether ``obj`` is in sight from the eyes (at their height in ``q_drive``,
+        moved towards the target by their offset ahead of the base) with the base at each of the
+        (N, 2) floor points, the robot and what it holds being out of the way."""
+        cam = self.spec.cameras[self.spec.head_camera]
+        backend = self.backend
+        with backend.state_saver():
+            backend.set_robot_q(q_drive)
+            eye = backend.link_pose(cam.frame)[:3, 3]
+        base_xy, yaw = q_drive[self.base_idx[:2]], float(q_drive[self.base_idx[2]])
+        ahead = float(np.dot(eye[:2] - base_xy, [math.cos(yaw), math.sin(yaw)]))
+        points_body = visibility.object_surface_points(self.scene.body(obj), self.config.visibility_points // 3,
+                                                       np.random.default_rng(0))
+        points = visibility.transform_points(backend.object_pose(obj), points_body)
+        away = np.array([b[1] for b in self.room_bounds()]) + 100.0
+        held = [o for o in (backend.held_object(s) for s in self.spec.arms) if o is not None]
+
+        def seen(xy: np.ndarray) -> np.ndarray:
+            xy = np.asarray(xy, float).reshape(-1, 2)
+            toward = point[:2] - xy
+            toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
+            eyes = np.column_stack([xy + ahead * toward, np.full(len(xy), eye[2])])
+            with backend.state_saver():
+                q = q_drive.copy()
+                q[self.base_idx[:2]] = away
+                backend.set_robot_q(q)
+                for k, o in enumerate(held):
+                    backend.set_object_pose(o, T_from_xyyaw(away[0] + k + 1, away[1], 0.0))
+                return visibility.sightlines(backend, eyes, points, backend.object_id(obj), cam.near)
+        return seen
+
     def gaze_drive(self, i: int, qs: np.ndarray, q_arrive: np.ndarray, point: np.ndarray) -> np.ndarray:
         """Soft visibility for the timed drive ``qs``: first turn the torso (at the start base, on a
         collision-checked path) to aim the eyes at ``point``, or towards the side it will come round
@@ -554,14 +654,18 @@ class Attempt:
             return False
         vel = self.spec.velocity_limits()[self.base_idx]
         base_path = result.path
-        if gaze:  # face the target while driving where that stays collision free
+        if gaze:  # keep the target in sight, and face it while driving, where that stays collision free
             with self.tree.timed("base_planning"):
+                base_path = self.sighted_path(i, node, base_path, point, look_object, is_valid)
+                planned = base_path
                 base_path = visibility.face_target_path(base_path, point[:2], is_valid)
+        else:
+            planned = base_path
         path = motion.time_parametrize(base_path, vel, self.backend.control_dt, cfg.drive_speed, yaw_index=2,
                                        max_step=None)[1:]
         if self.recorder is not None:
             self.recorder.log_path(f"{self.entity}/phase{i}/base_path",
-                                   np.column_stack([result.path[:, :2], np.full(len(result.path), 0.02)]))
+                                   np.column_stack([planned[:, :2], np.full(len(planned), 0.02)]))
         qs = np.repeat(self.q_cmd[None], len(path), axis=0)
         qs[:, self.base_idx] = path
         if gaze:
@@ -665,6 +769,12 @@ class Attempt:
         hx, hy = f.params["size"][0] / 2, f.params["size"][1] / 2
         x, y = f.T_world_body[0, 3], f.T_world_body[1, 3]
         return ((x - hx, x + hx), (y - hy, y + hy))
+
+
+def _facing(xy: np.ndarray, point: np.ndarray, yaw_offset: float = 0.0) -> np.ndarray:
+    """(N, 3) base poses at the floor points ``xy`` heading towards ``point`` (plus ``yaw_offset``)."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    return np.column_stack([xy, np.arctan2(point[1] - xy[:, 1], point[0] - xy[:, 0]) + yaw_offset])
 
 
 def _acts(seg: source.ArmSegment) -> bool:

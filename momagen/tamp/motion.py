@@ -40,6 +40,9 @@ LIMIT_TOL = 1e-3  # rad or m a start or goal may lie outside its joint limits (t
 ou.setLogLevel(ou.LogLevel.LOG_WARN)
 
 
+BASE_RESOLUTION_M = 0.02  # base segments are collision checked every 2 cm (or 0.02 rad of heading)
+
+
 @dataclass(frozen=True)
 class PlanResult:
     """Outcome of a planning query.
@@ -78,7 +81,7 @@ def interpolate_check(is_valid: Callable[[np.ndarray], bool], a: np.ndarray, b: 
 
 def plan_base(is_valid_xyyaw: Callable[[float, float, float], bool], start_xyyaw: Sequence[float],
               goal_xyyaw: Sequence[float], bounds_xy: tuple[tuple[float, float], tuple[float, float]],
-              max_checks: int = 40_000, rng_seed: int = 0, resolution_m: float = 0.02) -> PlanResult:
+              max_checks: int = 40_000, rng_seed: int = 0, resolution_m: float = BASE_RESOLUTION_M) -> PlanResult:
     """Plan the base in SE(2) from ``start_xyyaw`` to ``goal_xyyaw`` (m, m, rad).
 
     ``is_valid_xyyaw(x, y, yaw)`` is True where the robot (in its driving pose, holding what it

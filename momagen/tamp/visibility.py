@@ -175,6 +175,19 @@ def visible_mask(backend: SimBackend, camera_spec: CameraSpec, T_world_camera: n
     return mask
 
 
+def sightlines(backend: SimBackend, eyes_world: np.ndarray, points_world: np.ndarray, object_id: int,
+               near: float = 0.05) -> np.ndarray:
+    """(N,) bool: from each of the eye positions ``eyes_world`` (N, 3), a ray to at least one of
+    ``points_world`` (P, 3) hits body ``object_id`` first, that is, the target is in sight for eyes
+    aimed at it. One batched cast of N x P rays starting ``near`` from the eye."""
+    eyes = np.asarray(eyes_world, float).reshape(-1, 1, 3)
+    pts = np.asarray(points_world, float).reshape(1, -1, 3)
+    d = pts - eyes
+    d /= np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-9)
+    hits = backend.ray_cast((eyes + near * d).reshape(-1, 3), (pts + RAY_OVERSHOOT_M * d).reshape(-1, 3))
+    return (hits.body_id == object_id).reshape(eyes.shape[0], pts.shape[1]).any(axis=1)
+
+
 def visible_fraction(backend: SimBackend, camera_spec: CameraSpec, T_world_camera: np.ndarray,
                      points_world: np.ndarray, object_id: int, width: int = 128, height: int = 128) -> float:
     """Share of ``points_world`` (on the object's surface) that are in the frustum and unoccluded, in [0, 1].
