@@ -14,7 +14,6 @@ from momagen.tamp.routes import (
     hidden_length,
     route_cost,
     shortcut,
-    sight_grid,
 )
 
 BOUNDS = ((0.0, 4.0), (0.0, 3.0))
@@ -43,8 +42,12 @@ def grid() -> SightGrid:
         asked.append(len(xy))
         return _seen(xy)
 
-    g = sight_grid(BOUNDS, CELL, _free, seen)
-    assert sum(asked) == int(g.free.sum()), "visibility is only asked for the free cells"
+    g = SightGrid(BOUNDS, CELL, _free, seen)
+    assert not asked
+    g.seen_at(np.array([[0.5, 0.5], [0.46, 0.47], [2.0, 0.5]]))  # one cell twice, one wall cell
+    assert asked == [1], "a cell is evaluated when first needed (the wall cell is not free)"
+    seen_cells = int(g.seen.sum())  # reading it evaluates every cell
+    assert sum(asked) == int(g.free.sum()) > seen_cells, "visibility is asked once per free cell"
     return g
 
 

@@ -551,8 +551,9 @@ class Attempt:
 
     def sight_grid(self, i: int, obj: str, point: np.ndarray) -> routes.SightGrid:
         """The room's sight grid of ``obj`` for phase ``i``'s drive from the base as it is now (cached
-        per start and object): a cell is free where the robot in its driving pose (the source's carry
-        pose when the method retracts) clears the scene facing ``point``."""
+        per start and object; cells are evaluated as they are needed): a cell is free where the
+        robot in its driving pose (the source's carry pose when the method retracts) clears the
+        scene facing ``point``."""
         key = (i, obj, *np.round(self.q_cmd[self.base_idx], 3))
         if key not in self.grids:
             q_drive = self.q_cmd.copy()
@@ -562,7 +563,7 @@ class Attempt:
                 q_drive[self.base_idx] = self.q_cmd[self.base_idx]
             is_valid = motion.base_validity(self.world, q_drive, self.base_idx)
             free = lambda xy: np.array([is_valid(*p) for p in _facing(xy, point)], bool)  # noqa: E731
-            self.grids[key] = routes.sight_grid(self.room_bounds(), self.config.route_cell_m, free,
+            self.grids[key] = routes.SightGrid(self.room_bounds(), self.config.route_cell_m, free,
                                                 self.sightline_fn(q_drive, obj, point))
         return self.grids[key]
 

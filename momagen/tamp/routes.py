@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import networkx as nx
 import numpy as np
@@ -26,15 +25,54 @@ import numpy as np
 XY = np.ndarray  # (N, 2) floor points, m
 
 
-@dataclass(frozen=True)
 class SightGrid:
-    """Cells of ``cell_m`` over the room with the corner cell centred on ``origin``; per cell
-    ``free`` (the base fits) and ``seen`` (the target is in sight from the eyes above it)."""
+    """Cells of ``cell_m`` over the room ``bounds_xy`` ((xmin, xmax), (ymin, ymax)), the corner cell
+    centred on ``origin``; per cell ``free`` (the base fits there: ``free_fn``) and ``seen`` (the
+    target is in sight from the eyes above it: ``seen_fn``, asked only for free cells). Both
+    functions take (N, 2) cell centres and return (N,) bool.
 
-    origin: np.ndarray
-    cell_m: float
-    free: np.ndarray  # (nx, ny) bool
-    seen: np.ndarray  # (nx, ny) bool
+    A cell is evaluated when it is first needed, so checking a drive that never loses sight of the
+    target costs only the cells along it; reading ``free`` or ``seen`` evaluates every cell.
+    """
+
+    def __init__(self, bounds_xy: tuple[tuple[float, float], tuple[float, float]], cell_m: float,
+                 free_fn: Callable[[XY], np.ndarray], seen_fn: Callable[[XY], np.ndarray]) -> None:
+        if cell_m <= 0:
+            raise ValueError(f"cell_m must be > 0, got {cell_m}")
+        lo = np.array([bounds_xy[0][0], bounds_xy[1][0]], float) + cell_m / 2
+        hi = np.array([bounds_xy[0][1], bounds_xy[1][1]], float) - cell_m / 2
+        self.origin, self.cell_m = lo, float(cell_m)
+        self.shape = tuple(int(n) for n in np.maximum(1, np.floor((hi - lo) / cell_m).astype(int) + 1))
+        self._free_fn, self._seen_fn = free_fn, seen_fn
+        self._free, self._seen, self._known = (np.zeros(self.shape, bool) for _ in range(3))
+
+    def _evaluate(self, ij: np.ndarray) -> None:
+        ij = np.unique(np.asarray(ij, int).reshape(-1, 2), axis=0)
+        ij = ij[~self._known[ij[:, 0], ij[:, 1]]]
+        if not len(ij):
+            return
+        xy = self.centres(ij)
+        free = np.asarray(self._free_fn(xy), bool)
+        seen = np.zeros(len(ij), bool)
+        if free.any():
+            seen[free] = np.asarray(self._seen_fn(xy[free]), bool)
+        self._free[ij[:, 0], ij[:, 1]], self._seen[ij[:, 0], ij[:, 1]] = free, seen
+        self._known[ij[:, 0], ij[:, 1]] = True
+
+    def _all(self) -> None:
+        self._evaluate(np.argwhere(~self._known))
+
+    @property
+    def free(self) -> np.ndarray:
+        """(nx, ny) bool, every cell evaluated."""
+        self._all()
+        return self._free
+
+    @property
+    def seen(self) -> np.ndarray:
+        """(nx, ny) bool (False where not free), every cell evaluated."""
+        self._all()
+        return self._seen
 
     def centres(self, ij: np.ndarray) -> XY:
         return self.origin + np.asarray(ij, float) * self.cell_m
@@ -42,33 +80,16 @@ class SightGrid:
     def index(self, xy: XY) -> np.ndarray:
         """(N, 2) int: the nearest cell of each point (clipped into the grid)."""
         ij = np.rint((np.asarray(xy, float).reshape(-1, 2) - self.origin) / self.cell_m).astype(int)
-        return np.clip(ij, 0, np.array(self.free.shape) - 1)
+        return np.clip(ij, 0, np.array(self.shape) - 1)
 
     def seen_at(self, xy: XY) -> np.ndarray:
         """(N,) bool: the target is in sight from the nearest free cell of each point (not from a
         cell the base cannot reach, nor from outside the grid)."""
         xy = np.asarray(xy, float).reshape(-1, 2)
         ij = self.index(xy)
+        self._evaluate(ij)
         inside = np.all(np.abs(self.centres(ij) - xy) <= self.cell_m, axis=1)
-        return inside & self.free[ij[:, 0], ij[:, 1]] & self.seen[ij[:, 0], ij[:, 1]]
-
-
-def sight_grid(bounds_xy: tuple[tuple[float, float], tuple[float, float]], cell_m: float,
-               free: Callable[[XY], np.ndarray], seen: Callable[[XY], np.ndarray]) -> SightGrid:
-    """The grid over ``bounds_xy`` ((xmin, xmax), (ymin, ymax)): ``free(points)`` is asked for every
-    cell, ``seen(points)`` only for the free ones (both take (N, 2) and return (N,) bool)."""
-    if cell_m <= 0:
-        raise ValueError(f"cell_m must be > 0, got {cell_m}")
-    lo = np.array([bounds_xy[0][0], bounds_xy[1][0]], float) + cell_m / 2
-    hi = np.array([bounds_xy[0][1], bounds_xy[1][1]], float) - cell_m / 2
-    shape = np.maximum(1, np.floor((hi - lo) / cell_m).astype(int) + 1)
-    ij = np.stack(np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij"), axis=-1).reshape(-1, 2)
-    xy = lo + ij * cell_m
-    is_free = np.asarray(free(xy), bool)
-    is_seen = np.zeros(len(xy), bool)
-    if is_free.any():
-        is_seen[is_free] = np.asarray(seen(xy[is_free]), bool)
-    return SightGrid(lo, float(cell_m), is_free.reshape(shape), is_seen.reshape(shape))
+        return inside & self._free[ij[:, 0], ij[:, 1]] & self._seen[ij[:, 0], ij[:, 1]]
 
 
 def densify(path_xy: XY, step_m: float) -> XY:
