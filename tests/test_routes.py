@@ -61,7 +61,8 @@ def test_grid_covers_the_room_with_free_and_seen_cells(grid):
 def test_shortest_route_crosses_the_shadow_and_the_costed_route_avoids_it(grid):
     plain = grid_route(grid, START, GOAL, hidden_weight=0.0)
     costed = grid_route(grid, START, GOAL, hidden_weight=3.0)
-    np.testing.assert_allclose(plain[0], START), np.testing.assert_allclose(costed[-1], GOAL)
+    np.testing.assert_allclose(plain[0], START)
+    np.testing.assert_allclose(costed[-1], GOAL)
     (l_plain, h_plain), (l_costed, h_costed) = hidden_length(plain, grid), hidden_length(costed, grid)
     assert l_plain == pytest.approx(3.0, abs=0.15) and h_plain > 1.5
     assert l_costed > l_plain + 1.0, "the route detours through the far door"

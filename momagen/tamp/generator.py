@@ -482,15 +482,23 @@ class Attempt:
             return None
         return self.source_q[start + int(np.argmax(speed))]
 
+    def carry_q(self, i: int) -> np.ndarray | None:
+        """The commanded configuration with torso and arms in phase ``i``'s carry pose (the base
+        where it is now); None if the source did not drive in that phase."""
+        carry = self.carry_pose(i)
+        if carry is None:
+            return None
+        q = self.q_cmd.copy()
+        q[self.commanded] = carry[self.commanded]
+        q[self.base_idx] = self.q_cmd[self.base_idx]
+        return q
+
     def to_carry_pose(self, i: int) -> None:
         """Before driving, move the torso and arms to the source's carry pose (collision-checked
         joint path at the current base); skipped, not fatal, when that is not possible."""
-        carry = self.carry_pose(i)
-        if carry is None:
+        q_goal = self.carry_q(i)
+        if q_goal is None:
             return
-        q_goal = self.q_cmd.copy()
-        q_goal[self.commanded] = carry[self.commanded]
-        q_goal[self.base_idx] = self.q_cmd[self.base_idx]
         moving = self.moving_joints(q_goal)
         if moving.size == 0:
             return
@@ -525,7 +533,8 @@ class Attempt:
             valid, facing(a)[0], facing(b)[0], 2 * motion.BASE_RESOLUTION_M, yaw_index=2))
         waypoints = facing(route)
         waypoints[0], waypoints[-1] = path[0], path[-1]
-        # The grid cleared the base link alone; a waypoint where the driving robot collides is dropped.
+        # The grid's cells were cleared heading straight at the target, the route's waypoints head at
+        # it plus the goal's offset: a waypoint where the driving robot then collides is dropped.
         waypoints = waypoints[[0, *(k for k in range(1, len(waypoints) - 1) if valid(waypoints[k])), len(waypoints) - 1]]
         pieces = [waypoints[:1]]
         for k in range(1, len(waypoints)):  # straight segments; where one collides, OMPL from there to the goal
@@ -556,11 +565,8 @@ class Attempt:
         scene facing ``point``."""
         key = (i, obj, *np.round(self.q_cmd[self.base_idx], 3))
         if key not in self.grids:
-            q_drive = self.q_cmd.copy()
-            carry = self.carry_pose(i) if self.method.has("retraction") else None
-            if carry is not None:
-                q_drive[self.commanded] = carry[self.commanded]
-                q_drive[self.base_idx] = self.q_cmd[self.base_idx]
+            carry = self.carry_q(i) if self.method.has("retraction") else None
+            q_drive = self.q_cmd.copy() if carry is None else carry
             is_valid = motion.base_validity(self.world, q_drive, self.base_idx)
             free = lambda xy: np.array([is_valid(*p) for p in _facing(xy, point)], bool)  # noqa: E731
             self.grids[key] = routes.SightGrid(self.room_bounds(), self.config.route_cell_m, free,
@@ -655,18 +661,17 @@ class Attempt:
             return False
         vel = self.spec.velocity_limits()[self.base_idx]
         base_path = result.path
-        if gaze:  # keep the target in sight, and face it while driving, where that stays collision free
+        if gaze:  # keep the target in sight where that is cheaper
             with self.tree.timed("base_planning"):
                 base_path = self.sighted_path(i, node, base_path, point, look_object, is_valid)
-                planned = base_path
-                base_path = visibility.face_target_path(base_path, point[:2], is_valid)
-        else:
-            planned = base_path
-        path = motion.time_parametrize(base_path, vel, self.backend.control_dt, cfg.drive_speed, yaw_index=2,
-                                       max_step=None)[1:]
         if self.recorder is not None:
             self.recorder.log_path(f"{self.entity}/phase{i}/base_path",
-                                   np.column_stack([planned[:, :2], np.full(len(planned), 0.02)]))
+                                   np.column_stack([base_path[:, :2], np.full(len(base_path), 0.02)]))
+        if gaze:  # face the target while driving where that stays collision free
+            with self.tree.timed("base_planning"):
+                base_path = visibility.face_target_path(base_path, point[:2], is_valid)
+        path = motion.time_parametrize(base_path, vel, self.backend.control_dt, cfg.drive_speed, yaw_index=2,
+                                       max_step=None)[1:]
         qs = np.repeat(self.q_cmd[None], len(path), axis=0)
         qs[:, self.base_idx] = path
         if gaze:

@@ -151,10 +151,8 @@ def grid_route(grid: SightGrid, start_xy: np.ndarray, goal_xy: np.ndarray, hidde
     graph = _graph(grid, hidden_weight)
     if source not in graph or target not in graph:
         return None
-    centre = lambda n: grid.origin + np.array(n, float) * grid.cell_m  # noqa: E731
     try:
-        nodes = nx.astar_path(graph, source, target, lambda u, v: float(np.linalg.norm(centre(u) - centre(v))),
-                              weight="weight")
+        nodes = nx.astar_path(graph, source, target, lambda u, v: math.dist(u, v) * grid.cell_m, weight="weight")
     except nx.NetworkXNoPath:
         return None
     return np.vstack([start_xy, grid.centres(np.array(nodes))[1:-1], goal_xy]).astype(float)
@@ -164,11 +162,14 @@ def shortcut(route_xy: XY, grid: SightGrid, hidden_weight: float, segment_ok: Ca
     """Greedy shortcutting of ``route_xy``: from each kept point, jump to the furthest later point
     whose straight segment costs no more than the route between them and is ``segment_ok``."""
     route_xy = np.asarray(route_xy, float)
+    # The cost of a polyline is the sum of its segments' costs: the route's, once, cumulated.
+    along = np.concatenate([[0.0], np.cumsum([route_cost(route_xy[s:s + 2], grid, hidden_weight)
+                                              for s in range(len(route_xy) - 1)])])
     keep, k = [0], 0
     while k < len(route_xy) - 1:
         nxt = k + 1
         for j in range(len(route_xy) - 1, k + 1, -1):
-            if (route_cost(route_xy[[k, j]], grid, hidden_weight) <= route_cost(route_xy[k:j + 1], grid, hidden_weight) + 1e-9
+            if (route_cost(route_xy[[k, j]], grid, hidden_weight) <= along[j] - along[k] + 1e-9
                     and segment_ok(route_xy[k], route_xy[j])):
                 nxt = j
                 break
