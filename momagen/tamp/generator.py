@@ -604,25 +604,46 @@ class Attempt:
                 return visibility.sightlines(backend, eyes, points, backend.object_id(obj), cam.near)
         return seen
 
-    def gaze_drive(self, i: int, qs: np.ndarray, q_arrive: np.ndarray, point: np.ndarray) -> np.ndarray:
-        """Soft visibility for the timed drive ``qs``: first turn the torso (at the start base, on a
+    def gaze_drive(self, i: int, base_path: np.ndarray, q_arrive: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """Soft visibility for the drive along ``base_path``: first turn the torso (at the start base, on a
         collision-checked path) to aim the eyes at ``point``, or towards the side it will come round
-        from when it is behind (:func:`~.visibility.aim_torso`), then re-aim the torso along the
-        drive, from there to ``q_arrive``'s torso (:func:`~.visibility.gaze_torso_path`). Where
-        that collides, the torso falls back to its straight blend (:func:`~.visibility.clear_gaze_path`)."""
+        from when it is behind (:func:`~.visibility.aim_torso`), then time the drive with the torso
+        blending from there to ``q_arrive``'s torso (:meth:`timed_drive`) and re-aim it along the way
+        (:func:`~.visibility.gaze_torso_path`). Where that collides, the torso keeps the blend
+        (:func:`~.visibility.clear_gaze_path`)."""
+        rows = np.repeat(self.q_cmd[None], len(base_path), axis=0)
+        rows[:, self.base_idx] = base_path
         with self.tree.timed("base_planning"):
-            bearing = float(visibility.bearings_along(qs, self.base_idx, point[:2])[0])
+            bearing = float(visibility.bearings_along(rows, self.base_idx, point[:2])[0])
             q_aim = self.q_cmd.copy()
             q_aim[self.torso_idx] = visibility.aim_torso(self.kin, self.q_cmd, point, bearing, self.rng)
         moving = self.moving_joints(q_aim)
         if moving.size and not self.follow_joint_path(q_aim, moving).success:
             log.info("phase %d: no path to aim the eyes before driving", i)
-        a = np.linspace(0.0, 1.0, len(qs))[:, None]
-        qs = qs.copy()
-        qs[:, self.torso_idx] = (1 - a) * self.q_cmd[self.torso_idx] + a * q_arrive[self.torso_idx]
+        qs = self.timed_drive(base_path, q_arrive[self.torso_idx])
         with self.tree.timed("base_planning"):
             return visibility.gaze_torso_path(self.kin, qs, point, self.rng, self.backend.control_dt,
                                               collides=self.world.in_collision)
+
+    def timed_drive(self, base_path: np.ndarray, torso_end: np.ndarray | None = None) -> np.ndarray:
+        """(T, n) commanded rows of the drive along ``base_path`` (the base at ``drive_speed`` of its
+        limits, everything else as commanded now). With ``torso_end`` the torso blends linearly from
+        where it is to it along the path at no more than ``arm_speed`` of its limits, and a short
+        drive is slowed so that the torso arrives in time: row to row, no joint outruns its motor."""
+        cfg, vel = self.config, self.spec.velocity_limits()
+        cols, caps = [base_path], [cfg.drive_speed * vel[self.base_idx]]
+        if torso_end is not None:
+            progress = np.concatenate([[0.0], np.cumsum(np.max(np.abs(np.diff(base_path, axis=0)) / caps[0], axis=1))])
+            s = progress / progress[-1] if progress[-1] > 0 else np.linspace(0.0, 1.0, len(base_path))
+            cols.append((1 - s)[:, None] * self.q_cmd[self.torso_idx] + s[:, None] * np.asarray(torso_end, float))
+            caps.append(cfg.arm_speed * vel[self.torso_idx])
+        timed = motion.time_parametrize(np.column_stack(cols), np.concatenate(caps), self.backend.control_dt, 1.0,
+                                        yaw_index=2, max_step=None)[1:]
+        qs = np.repeat(self.q_cmd[None], len(timed), axis=0)
+        qs[:, self.base_idx] = timed[:, :3]
+        if torso_end is not None:
+            qs[:, self.torso_idx] = timed[:, 3:]
+        return qs
 
     def replay_drive(self, i: int, plan: PhasePlan) -> None:
         """Send the replayed base and torso rows open loop (after a short ramp onto the first one);
@@ -659,7 +680,6 @@ class Attempt:
             self.tree.set_outcome(node, "fail", result.reason)
             self.tree.fail("base_plan", i, result.reason, len(self.steps))
             return False
-        vel = self.spec.velocity_limits()[self.base_idx]
         base_path = result.path
         if gaze:  # keep the target in sight where that is cheaper
             with self.tree.timed("base_planning"):
@@ -670,12 +690,7 @@ class Attempt:
         if gaze:  # face the target while driving where that stays collision free
             with self.tree.timed("base_planning"):
                 base_path = visibility.face_target_path(base_path, point[:2], is_valid)
-        path = motion.time_parametrize(base_path, vel, self.backend.control_dt, cfg.drive_speed, yaw_index=2,
-                                       max_step=None)[1:]
-        qs = np.repeat(self.q_cmd[None], len(path), axis=0)
-        qs[:, self.base_idx] = path
-        if gaze:
-            qs = self.gaze_drive(i, qs, plan.q_arrive, point)
+        qs = self.gaze_drive(i, base_path, plan.q_arrive, point) if gaze else self.timed_drive(base_path)
         start_step = len(self.steps)
         self.send_q(qs)
         self.nav_steps.append((start_step, len(self.steps), look_object or ""))
