@@ -65,9 +65,7 @@ class BackendConfig:
     """Acceleration along world z (m/s^2)."""
     solver_iterations: int = 20
     """Constraint-solver iterations per physics step. Fewer let a squeezed object creep: while the
-    base drives, a 0.6 kg cup slips out of the hand with 10, pivots 10 degrees with 15, 2 with 20.
-    The generator runs with more (``GenerationConfig.solver_iterations``): the torso's joint motors
-    are solved by the same iterations and lag a fast reach by up to 0.48 rad with 20."""
+    base drives, a 0.6 kg cup slips out of the hand with 10, pivots 10 degrees with 15, 2 with 20."""
     contact_erp: float = 0.5
     """Fraction of a contact's penetration removed per physics step (0-1]; higher keeps squeezing
     fingers from sinking into thin walls."""

@@ -65,18 +65,6 @@ class GenerationConfig:
     then replays exactly (a saved-and-restored search run can differ slightly from a plain one)."""
     grasp_mode: str = "assisted"
     """Grasp model of the backend while generating (see BackendConfig)."""
-    solver_iterations: int = 100
-    """Constraint-solver iterations of the backend while generating (see BackendConfig). The torso,
-    which carries both arms, tracks its planned path only with many: in a reach that moves torso
-    and left arm together at 0.6 of the velocity limits, torso_joint3 falls 0.48 rad behind with
-    20, 0.011 rad with 60 and 0.007 with 100 (tests/test_sim_backends.py), and at 20 the lag pushed
-    the hand into the bar counter before contact in 5 of tidy_table D1's 30 attempts. A control
-    step costs 0.7 ms with 20 and 1.6 ms with 100 in tidy_table's room. (The backend's own default
-    stays 20: the scripted physical-grasp demo and the recorded source demos were tuned with it.)"""
-
-    def backend_overrides(self) -> dict[str, Any]:
-        """The BackendConfig settings this config fixes for generation."""
-        return {"grasp_mode": self.grasp_mode, "solver_iterations": self.solver_iterations}
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
