@@ -178,7 +178,7 @@ def main() -> int:
         raise MomagenError(f"task {task.name} has no source demo at {task.source_demo}; record one first")
     source_demo = load_demo(task.source_demo)
     phases = source.segment_source(source_demo, task)
-    backend_config = task.backend_config(grasp_mode=config.grasp_mode)
+    backend_config = task.backend_config(**config.backend_overrides())
     max_attempts = args.max_attempts or 3 * args.num_demos
     indices = [args.attempt] if args.attempt is not None else range(args.first_attempt,
                                                                      args.first_attempt + max_attempts)

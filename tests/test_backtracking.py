@@ -126,7 +126,7 @@ def alcove(task, source_demo, phases):
 
 @pytest.fixture(scope="module")
 def backend(task):
-    with make_backend("pybullet", task.robot, task.backend_config(grasp_mode=GenerationConfig().grasp_mode)) as b:
+    with make_backend("pybullet", task.robot, task.backend_config(**GenerationConfig().backend_overrides())) as b:
         yield b
 
 

@@ -24,6 +24,7 @@ from momagen.sim_backends import (
     make_backend,
     mass_properties,
 )
+from momagen.tamp.config import GenerationConfig
 
 SCENE_PATH = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
 
@@ -163,6 +164,29 @@ def test_base_and_joints_respect_velocity_limits(sim, spec):
     over = np.flatnonzero(peak > limits * 1.05)
     assert not over.size, [(spec.joint_names[i], peak[i]) for i in over]
     assert peak[spec.group_indices("base")[0]] > 0.5 * limits[spec.group_indices("base")[0]]
+
+
+def test_generation_backend_tracks_a_reach_that_moves_torso_and_arm_together(spec, scene):
+    """A reach towards a counter (torso bends and turns while the left arm unfolds, 0.6 of the
+    velocity limits) with the generator's backend settings: every torso joint stays within 0.03 rad
+    of its command. With the backend's default 20 solver iterations torso_joint3 falls 0.48 rad
+    behind, which pushed the hand into the counter."""
+    floor_only = replace(scene, bodies=tuple(b for b in scene.bodies if b.kind == "floor"))
+    start = np.array([0, 0, 0, 0.27, -0.83, 0.63, 0.42, 1.45, 0, -2.3, 0, 0.85, 0, 0.05, 0.05,
+                      1.45, 0, -2.3, 0, 0.85, 0, 0.05, 0.05])
+    goal = np.array([0, 0, 0, 0.48, -0.06, -0.17, -0.46, 0.86, 1.25, -0.9, -1.12, 1.65, 0.18, 0.05, 0.05,
+                     0.6, 0, -1.2, 0, 0.6, 0, 0.05, 0.05])
+    torso = spec.group_indices("torso")
+    with make_backend("pybullet", spec, BackendConfig(**GenerationConfig().backend_overrides())) as sim:
+        sim.load_scene(floor_only)
+        sim.set_robot_q(start)
+        n = int(math.ceil(np.max(np.abs(goal - start) / (0.6 * spec.velocity_limits())) / sim.control_dt))
+        worst = 0.0
+        for k in range(1, n + 1):
+            q = start + (goal - start) * k / n
+            sim.step(spec.action_from_q(q, (-1.0, -1.0)))
+            worst = max(worst, float(np.max(np.abs(sim.joint_positions()[torso] - q[torso]))))
+    assert worst < 0.03
 
 
 def test_contacts_are_named_and_oriented(sim, spec):

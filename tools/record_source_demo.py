@@ -34,6 +34,7 @@ from momagen.kinematics import Kinematics
 from momagen.operator import Operator
 from momagen.predicates import make_checker
 from momagen.sim_backends import make_backend
+from momagen.tamp.config import GenerationConfig
 from momagen.task import ArmSubtask, Phase, TaskSpec, available_tasks, load_task
 
 SCRIPTS = Path(__file__).resolve().parent / "source_demos"
@@ -86,7 +87,7 @@ def rewrite_annotation(task_yaml: Path, annotation: dict) -> None:
 def record(task_name: str, seed: int, grasp_mode: str) -> dict:
     task = load_task(task_name)
     script = load_script(task.name)
-    config = task.backend_config(grasp_mode=grasp_mode)
+    config = task.backend_config(**{**GenerationConfig().backend_overrides(), "grasp_mode": grasp_mode})  # the generator's physics
     rng = np.random.default_rng(seed)
     with make_backend("pybullet", task.robot, config) as backend:
         backend.load_scene(task.scene)

@@ -65,7 +65,10 @@ class BackendConfig:
     """Acceleration along world z (m/s^2)."""
     solver_iterations: int = 20
     """Constraint-solver iterations per physics step. Fewer let a squeezed object creep: while the
-    base drives, a 0.6 kg cup slips out of the hand with 10, pivots 10 degrees with 15, 2 with 20."""
+    base drives, a 0.6 kg cup slips out of the hand with 10, pivots 10 degrees with 15, 2 with 20.
+    More make the torso track (see ``GenerationConfig.solver_iterations``, 100 while generating)
+    but make the physical squeeze erratic: the scripted demo's side grasp throws the cup off the
+    table with 60 or 100 at two of five grasp depths, and holds it at all five with 20."""
     contact_erp: float = 0.5
     """Fraction of a contact's penetration removed per physics step (0-1]; higher keeps squeezing
     fingers from sinking into thin walls."""

@@ -33,4 +33,4 @@ annotation:
       right: null
     - type: uncoordinated
       left: null
-      right: {object_ref: plate_b, attached_obj: plate_a, mp_end_step: 2110, subtask_term_step: 2445, retract_type: retract_to_start_of_arm_mp, symmetric_object: true}
+      right: {object_ref: plate_b, attached_obj: plate_a, mp_end_step: 2108, subtask_term_step: 2443, retract_type: retract_to_start_of_arm_mp, symmetric_object: true}
