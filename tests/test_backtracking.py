@@ -54,11 +54,14 @@ CUPBOARD_WIDTH_M = 0.5
 CUPBOARD_HEIGHT_M = 2.0
 CUPBOARD_X_M = (-0.73, -0.13)  # along the standing frame's x: behind the arms, beside the base's rear half
 START_BACK_M = 1.2  # the robot starts this far behind the standing pose, facing the slot
-WITHOUT = replace(GenerationConfig(), plans_per_phase=1)
+# No wall-clock budget: the node budget bounds the search, and a time limit would make the outcome
+# depend on how loaded the machine is.
+UNTIMED = replace(GenerationConfig(), max_seconds_per_attempt=math.inf)
+WITHOUT = replace(UNTIMED, plans_per_phase=1)
 # The default of 3 solves this seed too; 4 leaves a plan of slack. (Seeds 1-7 pass with 4. With seed 0
 # a perturbation of the first base fits the slot and, with its two arm IK solutions, adds two more
 # trapped plans: it needs 6 plans per phase and ~45 s.)
-WITH = replace(GenerationConfig(), plans_per_phase=4)
+WITH = replace(UNTIMED, plans_per_phase=4)
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,9 @@
 """Tests of momagen.collision on the real robot models and the demo room: agreement with pybullet's
-contact queries, self-collision reports, clearance, held bodies, the ACM, the floor, and speed."""
+contact queries, self-collision reports, clearance, held bodies, the ACM and the floor (speed: benchmarks/bench_core.py)."""
 
 from __future__ import annotations
 
 import math
-import statistics
-import timeit
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -383,19 +381,3 @@ def test_scene_editing(spec: RobotSpec, dining: SceneSpec):
         world.set_body_pose("crate", np.eye(4))
     world.set_scene(floor_and())
     assert world.body_names == ("floor",) and not world.in_collision(spec.keyframe_q("canonical", (1.05, 0, 0)))
-
-
-# --- speed ----------------------------------------------------------------------------------------
-
-def test_in_collision_speed(spec: RobotSpec, world: CollisionWorld):
-    """Mean per call over 1000 collision-free configurations, best of 9 passes (printed with -s)."""
-    rng = np.random.default_rng(4)
-    free: list[np.ndarray] = []
-    while len(free) < 1000:
-        q = random_q(spec, rng)
-        if not world.in_collision(q):
-            free.append(q)
-    passes = [t / len(free) * 1e6 for t in timeit.repeat(lambda: [world.in_collision(q) for q in free],
-                                                           number=1, repeat=9)]
-    print(f"\nin_collision: {min(passes):.1f} us best, {statistics.median(passes):.1f} us median per call")
-    assert min(passes) < 200.0  # a regression guard; the target on an idle core is 50 us
