@@ -169,8 +169,8 @@ def test_base_and_joints_respect_velocity_limits(sim, spec):
 def test_generation_backend_tracks_a_reach_that_moves_torso_and_arm_together(spec, scene):
     """A reach towards a counter (torso bends and turns while the left arm unfolds, 0.6 of the
     velocity limits) with the generator's backend settings: every torso joint stays within 0.03 rad
-    of its command. With the backend's default 20 solver iterations torso_joint3 falls 0.48 rad
-    behind, which pushed the hand into the counter."""
+    of its command (0.011 rad). With the backend's default 20 solver iterations the torso falls 0.28
+    rad behind; on tidy_table such lag pushed the hand into the counter."""
     floor_only = replace(scene, bodies=tuple(b for b in scene.bodies if b.kind == "floor"))
     start = np.array([0, 0, 0, 0.27, -0.83, 0.63, 0.42, 1.45, 0, -2.3, 0, 0.85, 0, 0.05, 0.05,
                       1.45, 0, -2.3, 0, 0.85, 0, 0.05, 0.05])

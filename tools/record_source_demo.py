@@ -87,7 +87,7 @@ def rewrite_annotation(task_yaml: Path, annotation: dict) -> None:
 def record(task_name: str, seed: int, grasp_mode: str) -> dict:
     task = load_task(task_name)
     script = load_script(task.name)
-    config = task.backend_config(**{**GenerationConfig().backend_overrides(), "grasp_mode": grasp_mode})  # the generator's physics
+    config = task.backend_config(**GenerationConfig(grasp_mode=grasp_mode).backend_overrides())  # the generator's physics
     rng = np.random.default_rng(seed)
     with make_backend("pybullet", task.robot, config) as backend:
         backend.load_scene(task.scene)

@@ -68,7 +68,8 @@ class BackendConfig:
     base drives, a 0.6 kg cup slips out of the hand with 10, pivots 10 degrees with 15, 2 with 20.
     More make the torso track (see ``GenerationConfig.solver_iterations``, 100 while generating)
     but make the physical squeeze erratic: the scripted demo's side grasp throws the cup off the
-    table with 60 or 100 at two of five grasp depths, and holds it at all five with 20."""
+    table with 100 at 2 of 6 grasp depths tried (0 and 2 cm short of the cup's centre) and with 60
+    at its own depth (0), and holds it at all 4 depths tried (0 to 3 cm) with 20."""
     contact_erp: float = 0.5
     """Fraction of a contact's penetration removed per physics step (0-1]; higher keeps squeezing
     fingers from sinking into thin walls."""

@@ -68,10 +68,11 @@ class GenerationConfig:
     solver_iterations: int = 100
     """Constraint-solver iterations of the backend while generating and recording source demos (see
     BackendConfig, whose default is 20). The joint motors are solved by the same iterations, and
-    the torso carries both arms: in a reach that moves torso and left arm together at 0.6 of the
-    velocity limits, torso_joint3 falls 0.48 rad behind its command with 20, 0.011 with 60 and
-    0.007 with 100 (``tests/test_sim_backends.py``); with 20 that lag pushed the hand into the bar
-    counter before contact in 5 of tidy_table D1's 30 attempts. A control step in tidy_table's
+    the torso carries both arms. Replaying the arm move of tidy_table D1 attempt 16 with only the
+    floor, torso_joint3 falls 0.48 rad behind its command with 20, 0.011 with 60 and 0.007 with 100
+    (the reach of ``tests/test_sim_backends.py``: 0.28, 0.021, 0.011); with 20, 5 of tidy_table D1's
+    30 attempts failed at the start of contact, the hand pushed into the teacup or the counter, and
+    all 5 succeed with 60. A control step in tidy_table's
     room costs 0.7 ms with 20 and 1.6 ms with 100. Source demos must be recorded with the value
     used here: how an assisted grasp seats the object differs (the pan sits 13 mm higher in the
     hand with 100 than with 20), and the contact poses carry that over."""
