@@ -104,7 +104,8 @@ class Attempt:
         self.marks: list[dict[str, tuple[int, int, int]]] = []
 
     # ------------------------------------------------------------------ running
-    def run(self) -> AttemptResult:
+    def start(self) -> None:
+        """Load the scene and start recording: the robot where the scene puts it, nothing commanded yet."""
         backend = self.backend
         backend.load_scene(self.scene)
         self.checker = make_checker(self.task)
@@ -113,6 +114,9 @@ class Attempt:
         self.world = CollisionWorld(self.spec, self.scene)
         self.q_cmd = backend.joint_positions().copy()
         self.grippers = [-1.0, -1.0]
+
+    def run(self) -> AttemptResult:
+        self.start()
         try:
             ok = self.solve_phase(0, parent=0)
         except BudgetExceeded as exc:
@@ -673,6 +677,8 @@ class Attempt:
         node = self.tree.add(plan.node, "base_plan", {"goal": list(plan.base_xyyaw)})
         start = tuple(float(v) for v in self.q_cmd[self.base_idx])
         is_valid = motion.base_validity(self.world, self.q_cmd, self.base_idx)
+        if not is_valid(*plan.base_xyyaw):
+            is_valid = self.drive_in_arrival_torso(node, plan) or is_valid
         with self.tree.timed("base_planning"):
             result = motion.plan_base(is_valid, start, plan.base_xyyaw, self.room_bounds(), cfg.base_plan_checks,
                                       int(self.rng.integers(1 << 31)))
@@ -700,6 +706,25 @@ class Attempt:
         self.send_q(motion.time_parametrize(np.stack([self.q_cmd, q_arrive]), self.spec.velocity_limits(),
                                             self.backend.control_dt, cfg.arm_speed)[1:])
         return True
+
+    def drive_in_arrival_torso(self, node: int, plan: PhasePlan) -> Callable[[float, float, float], bool] | None:
+        """When the robot in its driving pose collides at the plan's base (a crouched torso lowers an
+        arm onto the counter, a turned one swings the held plate into the shelf's) but its arrival
+        pose does not: the compact pose is a soft constraint and reaching the base a hard one, so the
+        torso takes its arrival configuration here first (collision-checked joint path) and the base
+        is planned with it. Returns the base validity in that pose, or None when it does not help."""
+        q_drive = self.q_cmd.copy()
+        q_drive[self.torso_idx] = plan.q_arrive[self.torso_idx]
+        is_valid = motion.base_validity(self.world, q_drive, self.base_idx)
+        moving = self.moving_joints(q_drive)
+        if not moving.size or not is_valid(*plan.base_xyyaw):
+            return None
+        result = self.follow_joint_path(q_drive, moving)
+        self.tree.add(node, "drive_pose", {"torso": [float(v) for v in q_drive[self.torso_idx]]},
+                      "ok" if result.success else "fail",
+                      "the driving pose collides at the goal; the torso takes its arrival pose before driving"
+                      if result.success else f"no path to the arrival torso here: {result.reason}")
+        return is_valid if result.success else None
 
     def same_heading_turns(self, q: np.ndarray) -> np.ndarray:
         """``q`` with its base heading moved by whole turns to the one nearest the commanded heading:

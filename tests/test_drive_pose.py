@@ -1,0 +1,71 @@
+"""The driving pose gives way to the arrival pose at a goal where it collides (issue 4).
+
+The compact pose for driving is a soft constraint (retraction), reaching the sampled base a hard
+one. In pick_cup's room a shelf board 1.3 m up, 0.2 m in front of a goal 1 m ahead of the start,
+is hit by the right hand in the source's carry pose of phase 0 but clears the crouched (canonical)
+torso the plan arrives in. Planned in the carry pose, the goal is "in collision"; the drive instead
+takes the arrival torso before leaving and reaches the goal without a colliding command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from momagen.demo_io import load_demo
+from momagen.geometry import T_from_xyyaw
+from momagen.kinematics import Kinematics
+from momagen.scene import BodySpec, Shape
+from momagen.sim_backends import make_backend
+from momagen.tamp import motion, source
+from momagen.tamp.config import GenerationConfig
+from momagen.tamp.generator import Attempt, PhasePlan
+from momagen.tamp.methods import get_method
+from momagen.task import load_task
+
+GOAL = (1.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def drive():
+    task = load_task("pick_cup")
+    T_board = T_from_xyyaw(GOAL[0] + 0.2, GOAL[1], 0.0)
+    T_board[2, 3] = 1.3
+    board = BodySpec("shelf_board", "box", (Shape("box", (0.1, 0.8, 0.05)),), T_board, category="obstacle")
+    scene = replace(task.scene, bodies=task.scene.bodies + (board,))
+    demo = load_demo(task.source_demo)
+    with make_backend("pybullet", task.robot, task.backend_config(**GenerationConfig().backend_overrides())) as backend:
+        attempt = Attempt(task, demo, source.segment_source(demo, task), scene, backend, Kinematics(task.robot),
+                          get_method("momagen"), GenerationConfig(), np.random.default_rng(0))
+        attempt.start()
+        q_carry = attempt.carry_q(0)
+        q_carry[attempt.base_idx] = GOAL
+        q_arrive = q_carry.copy()
+        q_arrive[attempt.torso_idx] = task.robot.keyframe_q("canonical")[attempt.torso_idx]
+        sent: list[np.ndarray] = []
+        send_q = attempt.send_q
+        attempt.send_q = lambda qs: (sent.extend(np.atleast_2d(qs)), send_q(qs))  # type: ignore[method-assign]
+        ok = attempt.drive(0, PhasePlan(GOAL, q_arrive, None, 0))
+        yield attempt, q_carry, q_arrive, ok, np.array(sent), backend.joint_positions().copy()
+
+
+def test_the_carry_pose_collides_at_the_goal_and_the_arrival_pose_does_not(drive):
+    attempt, q_carry, q_arrive, _, _, _ = drive
+    assert attempt.world.in_collision(q_carry)
+    assert not attempt.world.in_collision(q_arrive)
+    result = motion.plan_base(motion.base_validity(attempt.world, q_carry, attempt.base_idx), (0.0, 0.0, 0.0), GOAL,
+                              attempt.room_bounds())
+    assert not result.success and result.reason == "goal in collision"
+
+
+def test_the_drive_reaches_the_goal_in_the_arrival_torso(drive):
+    attempt, _, q_arrive, ok, sent, q_end = drive
+    assert ok
+    assert np.allclose(q_end[attempt.base_idx], GOAL, atol=0.03)
+    assert np.allclose(q_end[attempt.torso_idx], q_arrive[attempt.torso_idx], atol=0.03)
+    nodes = [d for _, d in attempt.tree.graph.nodes(data=True) if d["kind"] == "drive_pose"]
+    assert [d["outcome"] for d in nodes] == ["ok"]
+    colliding = [t for t, q in enumerate(sent) if attempt.world.in_collision(q)]
+    assert not colliding, f"{len(colliding)} of {len(sent)} commanded rows collide, first at row {colliding[0]}"
