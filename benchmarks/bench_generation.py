@@ -8,8 +8,9 @@ Each cell's attempts are split across ``--workers`` processes of ``python -m mom
 ``momagen.experiment.run_cell``, the grid's cell runner. Prints a JSON list of cells ``{task,
 level, method, attempts, success_rate, visibility_nav, s_per_success}`` where ``s_per_success`` is
 process seconds (one core each) per successful demo (each process's own clock: where the workers
-share physical cores it includes their contention: ``--workers 1`` gives the one-core figure), and writes each cell's summary (those keys plus
-successes, wall_s, workers, seed, failures, by_component_s) to ``--results/<task>_<level>_<method>.json``.
+share physical cores it includes their contention: ``--workers 1`` gives the one-core figure), and
+writes each cell's summary (those keys plus successes, wall_s, workers, seed, failures,
+by_component_s) to ``--results/<task>_<level>_<method>.json``.
 """
 
 from __future__ import annotations
