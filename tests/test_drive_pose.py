@@ -28,8 +28,7 @@ from momagen.task import load_task
 GOAL = (1.0, 0.0, 0.0)
 
 
-@pytest.fixture(scope="module")
-def drive():
+def _drive(method: str):
     task = load_task("pick_cup")
     T_board = T_from_xyyaw(GOAL[0] + 0.2, GOAL[1], 0.0)
     T_board[2, 3] = 1.3
@@ -38,7 +37,7 @@ def drive():
     demo = load_demo(task.source_demo)
     with make_backend("pybullet", task.robot, task.backend_config(**GenerationConfig().backend_overrides())) as backend:
         attempt = Attempt(task, demo, source.segment_source(demo, task), scene, backend, Kinematics(task.robot),
-                          get_method("momagen"), GenerationConfig(), np.random.default_rng(0))
+                          get_method(method), GenerationConfig(), np.random.default_rng(0))
         attempt.start()
         q_carry = attempt.carry_q(0)
         q_carry[attempt.base_idx] = GOAL
@@ -49,6 +48,17 @@ def drive():
         attempt.send_q = lambda qs: (sent.extend(np.atleast_2d(qs)), send_q(qs))  # type: ignore[method-assign]
         ok = attempt.drive(0, PhasePlan(GOAL, q_arrive, None, 0))
         yield attempt, q_carry, q_arrive, ok, np.array(sent), backend.joint_positions().copy()
+
+
+@pytest.fixture(scope="module")
+def drive():
+    yield from _drive("momagen")
+
+
+@pytest.fixture(scope="module")
+def drive_without_gaze():
+    """The same drive without the soft visibility, whose aiming of the eyes also turns the torso."""
+    yield from _drive("momagen_no_soft_vis")
 
 
 def test_the_carry_pose_collides_at_the_goal_and_the_arrival_pose_does_not(drive):
@@ -69,3 +79,16 @@ def test_the_drive_reaches_the_goal_in_the_arrival_torso(drive):
     assert [d["outcome"] for d in nodes] == ["ok"]
     colliding = [t for t, q in enumerate(sent) if attempt.world.in_collision(q)]
     assert not colliding, f"{len(colliding)} of {len(sent)} commanded rows collide, first at row {colliding[0]}"
+
+
+
+def test_the_torso_takes_the_driving_pose_in_one_move(drive_without_gaze):
+    """The driving pose is chosen before the torso moves: the robot starts in the arrival torso, so
+    it leaves with that torso and never turns to the carry pose's (which collides at the goal)."""
+    attempt, q_carry, q_arrive, ok, sent, _ = drive_without_gaze
+    assert ok
+    base = sent[:, attempt.base_idx[:2]]
+    leaves = int(np.argmax(np.linalg.norm(base - base[0], axis=1) > 1e-3))
+    torso = sent[:leaves, attempt.torso_idx]
+    assert np.abs(q_carry[attempt.torso_idx] - q_arrive[attempt.torso_idx]).max() > 0.1
+    assert np.allclose(torso, q_arrive[attempt.torso_idx], atol=1e-6), "the torso moved before the base left"

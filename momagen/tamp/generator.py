@@ -497,19 +497,6 @@ class Attempt:
         q[self.base_idx] = self.q_cmd[self.base_idx]
         return q
 
-    def to_carry_pose(self, i: int) -> None:
-        """Before driving, move the torso and arms to the source's carry pose (collision-checked
-        joint path at the current base); skipped, not fatal, when that is not possible."""
-        q_goal = self.carry_q(i)
-        if q_goal is None:
-            return
-        moving = self.moving_joints(q_goal)
-        if moving.size == 0:
-            return
-        result = self.follow_joint_path(q_goal, moving)
-        if not result.success:
-            log.info("phase %d: no path to the source's carry pose (%s); driving as is", i, result.reason)
-
     def sighted_path(self, i: int, node: int, path: np.ndarray, point: np.ndarray, obj: str,
                      is_valid: Callable[[float, float, float], bool]) -> np.ndarray:
         """Soft visibility of the base path (:mod:`~.routes`): when the target is hidden from more
@@ -563,14 +550,12 @@ class Attempt:
         return new
 
     def sight_grid(self, i: int, obj: str, point: np.ndarray) -> routes.SightGrid:
-        """The room's sight grid of ``obj`` for phase ``i``'s drive from the base as it is now (cached
-        per start and object; cells are evaluated as they are needed): a cell is free where the
-        robot in its driving pose (the source's carry pose when the method retracts) clears the
-        scene facing ``point``."""
-        key = (i, obj, *np.round(self.q_cmd[self.base_idx], 3))
+        """The room's sight grid of ``obj`` for phase ``i``'s drive from the robot as it is now, in
+        its driving pose (cached per configuration and object; cells are evaluated as they are
+        needed): a cell is free where the robot in that pose clears the scene facing ``point``."""
+        key = (i, obj, *np.round(self.q_cmd, 3))
         if key not in self.grids:
-            carry = self.carry_q(i) if self.method.has("retraction") else None
-            q_drive = self.q_cmd.copy() if carry is None else carry
+            q_drive = self.q_cmd.copy()
             is_valid = motion.base_validity(self.world, q_drive, self.base_idx)
             free = lambda xy: np.array([is_valid(*p) for p in _facing(xy, point)], bool)  # noqa: E731
             self.grids[key] = routes.SightGrid(self.room_bounds(), self.config.route_cell_m, free,
@@ -672,13 +657,9 @@ class Attempt:
         look_object = _look_object(self.phases[i])
         gaze = self.method.has("visibility_navigating") and look_object is not None
         point = self.look_point(look_object, {}) if gaze else None
-        if self.method.has("retraction"):
-            self.to_carry_pose(i)
         node = self.tree.add(plan.node, "base_plan", {"goal": list(plan.base_xyyaw)})
+        is_valid = self.to_driving_pose(i, plan, node)
         start = tuple(float(v) for v in self.q_cmd[self.base_idx])
-        is_valid = motion.base_validity(self.world, self.q_cmd, self.base_idx)
-        if not is_valid(*plan.base_xyyaw):
-            is_valid = self.drive_in_arrival_torso(node, plan) or is_valid
         with self.tree.timed("base_planning"):
             result = motion.plan_base(is_valid, start, plan.base_xyyaw, self.room_bounds(), cfg.base_plan_checks,
                                       int(self.rng.integers(1 << 31)))
@@ -707,24 +688,38 @@ class Attempt:
                                             self.backend.control_dt, cfg.arm_speed)[1:])
         return True
 
-    def drive_in_arrival_torso(self, node: int, plan: PhasePlan) -> Callable[[float, float, float], bool] | None:
-        """When the robot in its driving pose collides at the plan's base (a crouched torso lowers an
-        arm onto the counter, a turned one swings the held plate into the shelf's) but its arrival
-        pose does not: the compact pose is a soft constraint and reaching the base a hard one, so the
-        torso takes its arrival configuration here first (collision-checked joint path) and the base
-        is planned with it. Returns the base validity in that pose, or None when it does not help."""
-        q_drive = self.q_cmd.copy()
-        q_drive[self.torso_idx] = plan.q_arrive[self.torso_idx]
-        is_valid = motion.base_validity(self.world, q_drive, self.base_idx)
-        moving = self.moving_joints(q_drive)
-        if not moving.size or not is_valid(*plan.base_xyyaw):
-            return None
-        result = self.follow_joint_path(q_drive, moving)
-        self.tree.add(node, "drive_pose", {"torso": [float(v) for v in q_drive[self.torso_idx]]},
-                      "ok" if result.success else "fail",
-                      "the driving pose collides at the goal; the torso takes its arrival pose before driving"
-                      if result.success else f"no path to the arrival torso here: {result.reason}")
-        return is_valid if result.success else None
+    def to_driving_pose(self, i: int, plan: PhasePlan, node: int) -> Callable[[float, float, float], bool]:
+        """Move the torso and arms, in one collision-checked joint path, to the pose the robot drives
+        to ``plan``'s base in, and return the base validity in that pose.
+
+        The pose is the source's carry pose of phase ``i`` (how the operator carried what it held)
+        when the method retracts, else the current one. Where it collides at the base (a crouched
+        torso lowers an arm onto the counter, a turned one swings the held plate into the shelf's)
+        but does not with the plan's arrival torso, it takes the arrival torso: the compact pose is a
+        soft constraint and reaching the base a hard one; a ``drive_pose`` node records it. When
+        there is no joint path to the carry pose, the current pose (with the same rule) is next; with
+        none, the robot drives as it is and the base planner reports the goal in collision."""
+        carry = self.carry_q(i) if self.method.has("retraction") else None
+        for q in ([] if carry is None else [carry]) + [self.q_cmd.copy()]:
+            is_valid = motion.base_validity(self.world, q, self.base_idx)
+            arrival = not is_valid(*plan.base_xyyaw)
+            if arrival:
+                q = q.copy()
+                q[self.torso_idx] = plan.q_arrive[self.torso_idx]
+                is_valid = motion.base_validity(self.world, q, self.base_idx)
+                if not is_valid(*plan.base_xyyaw):
+                    continue
+            moving = self.moving_joints(q)
+            result = self.follow_joint_path(q, moving) if moving.size else None
+            ok = result is None or result.success
+            if arrival:
+                self.tree.add(node, "drive_pose", {"torso": [float(v) for v in q[self.torso_idx]]}, "ok" if ok else "fail",
+                              "the driving pose collides at the goal; the torso takes its arrival pose before driving"
+                              if ok else f"no path to the arrival torso here: {result.reason}")
+            if ok:
+                return is_valid
+            log.info("phase %d: no path to the driving pose (%s)", i, result.reason)
+        return motion.base_validity(self.world, self.q_cmd, self.base_idx)
 
     def same_heading_turns(self, q: np.ndarray) -> np.ndarray:
         """``q`` with its base heading moved by whole turns to the one nearest the commanded heading:
