@@ -81,7 +81,6 @@ def test_the_drive_reaches_the_goal_in_the_arrival_torso(drive):
     assert not colliding, f"{len(colliding)} of {len(sent)} commanded rows collide, first at row {colliding[0]}"
 
 
-
 def test_the_torso_takes_the_driving_pose_in_one_move(drive_without_gaze):
     """The driving pose is chosen before the torso moves: the robot starts in the arrival torso, so
     it leaves with that torso and never turns to the carry pose's (which collides at the goal)."""
@@ -89,6 +88,7 @@ def test_the_torso_takes_the_driving_pose_in_one_move(drive_without_gaze):
     assert ok
     base = sent[:, attempt.base_idx[:2]]
     leaves = int(np.argmax(np.linalg.norm(base - base[0], axis=1) > 1e-3))
+    assert leaves > 0, "the base never moved"
     torso = sent[:leaves, attempt.torso_idx]
     assert np.abs(q_carry[attempt.torso_idx] - q_arrive[attempt.torso_idx]).max() > 0.1
     assert np.allclose(torso, q_arrive[attempt.torso_idx], atol=1e-6), "the torso moved before the base left"

@@ -703,8 +703,7 @@ class Attempt:
         for q in ([] if carry is None else [carry]) + [self.q_cmd.copy()]:
             is_valid = motion.base_validity(self.world, q, self.base_idx)
             arrival = not is_valid(*plan.base_xyyaw)
-            if arrival:
-                q = q.copy()
+            if arrival:  # q is a copy already (carry_q and q_cmd.copy())
                 q[self.torso_idx] = plan.q_arrive[self.torso_idx]
                 is_valid = motion.base_validity(self.world, q, self.base_idx)
                 if not is_valid(*plan.base_xyyaw):
