@@ -14,7 +14,7 @@ demo: setup
 
 # The scripted drive-look-pick of the foundation (video + rerun recording in outputs/scripted_demo).
 scripted-demo: setup
-	$(PY) -m momagen.demo --out outputs/scripted_demo
+	$(PY) -m momagen.authoring.scripted_demo --out outputs/scripted_demo
 
 test: setup lint
 	$(PY) -m pytest -q

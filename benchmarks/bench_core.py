@@ -26,12 +26,12 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from momagen.collision import CollisionWorld  # noqa: E402
-from momagen.kinematics import Kinematics  # noqa: E402
-from momagen.robot import RobotSpec, load_robot  # noqa: E402
-from momagen.scene import load_scene  # noqa: E402
-from momagen.scripted import joint_ramp  # noqa: E402
+from momagen.planning.collision import CollisionWorld  # noqa: E402
+from momagen.planning.kinematics import Kinematics  # noqa: E402
+from momagen.planning.motion import joint_ramp  # noqa: E402
 from momagen.sim_backends import make_backend  # noqa: E402
+from momagen.world.robot import RobotSpec, load_robot  # noqa: E402
+from momagen.world.scene import load_scene  # noqa: E402
 
 DEMO_ROOM = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
 

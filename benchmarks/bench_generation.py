@@ -22,12 +22,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-from momagen.experiment import Cell, cell_summary
-from momagen.experiment import run_cell as run_experiment_cell
+from momagen.evaluation.experiment import Cell, cell_summary
+from momagen.evaluation.experiment import run_cell as run_experiment_cell
 
 
 def run_cell(task: str, level: str, method: str, attempts: int, workers: int, seed: int) -> dict:
-    """One cell through :func:`momagen.experiment.run_cell` in a temporary folder; its summary line."""
+    """One cell through :func:`momagen.evaluation.experiment.run_cell` in a temporary folder; its summary line."""
     with tempfile.TemporaryDirectory(prefix="bench_gen_") as tmp:
         stats = run_experiment_cell(Cell(task, level, method, attempts), Path(tmp), workers, seed)
     return cell_summary(stats)

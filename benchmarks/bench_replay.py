@@ -14,9 +14,9 @@ import argparse
 import json
 from pathlib import Path
 
-from momagen.demo_io import list_demos, load_demo
-from momagen.replay import replay_demo
-from momagen.task import load_task
+from momagen.io.demos import list_demos, load_demo
+from momagen.io.replay import replay_demo
+from momagen.taskspec.task import load_task
 
 
 def main() -> None:

@@ -27,11 +27,9 @@ import numpy as np
 from tqdm import tqdm
 
 from momagen.cli import run
-from momagen.demo_io import DatasetInfo, Demo, DemoWriter, StepRecorder, load_demo, scene_from_data, scene_to_dict
 from momagen.errors import MomagenError, UnknownNameError
-from momagen.kinematics import Kinematics
-from momagen.predicates import make_checker
-from momagen.randomize import sample_scene
+from momagen.io.demos import DatasetInfo, Demo, DemoWriter, StepRecorder, load_demo, scene_from_data, scene_to_dict
+from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import SimBackend, available_backends, make_backend
 from momagen.tamp import source, visibility
 from momagen.tamp.config import GenerationConfig, load_config
@@ -39,7 +37,10 @@ from momagen.tamp.constraints import CONSTRAINTS
 from momagen.tamp.generator import Attempt, AttemptResult
 from momagen.tamp.methods import METHODS, Method, get_method
 from momagen.tamp.tree import COMPONENTS, FAILURES
-from momagen.task import LEVELS, TaskSpec, load_task
+from momagen.taskspec.levels import LEVELS
+from momagen.taskspec.predicates import make_checker
+from momagen.taskspec.randomize import sample_scene
+from momagen.taskspec.task import TaskSpec, load_task
 
 log = logging.getLogger("momagen.search")
 
@@ -185,7 +186,7 @@ def main() -> int:
 
     recorder = None
     if args.rerun:
-        from momagen.rerun_log import Recorder
+        from momagen.io.rerun_log import Recorder
 
         recorder = Recorder(out / "search.rrd", app_id=f"momagen_{task.name}")
         recorder.log_robot_model(task.robot)

@@ -28,18 +28,19 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from momagen.assets import build_body
-from momagen.collision import CollisionWorld
-from momagen.demo_io import Demo, load_demo
-from momagen.geometry import T_from_xyyaw, T_inv
-from momagen.kinematics import Kinematics
-from momagen.scene import SceneSpec
+from momagen.io.demos import Demo, load_demo
+from momagen.planning import motion
+from momagen.planning.collision import CollisionWorld
+from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
-from momagen.tamp import motion, source
+from momagen.tamp import source
 from momagen.tamp.config import GenerationConfig
 from momagen.tamp.generator import Attempt, AttemptResult
 from momagen.tamp.methods import get_method
-from momagen.task import TaskSpec, load_task
+from momagen.taskspec.task import TaskSpec, load_task
+from momagen.world.assets import build_body
+from momagen.world.geometry import T_from_xyyaw, T_inv
+from momagen.world.scene import SceneSpec
 
 SEED = 1
 CUP_Y_M = 0.0  # the teacup's y on the bar counter (its default is -0.3; the counter ends at y = 0.3)

@@ -1,4 +1,4 @@
-"""Tests of momagen.collision on the real robot models and the demo room: agreement with pybullet's
+"""Tests of momagen.planning.collision on the real robot models and the demo room: agreement with pybullet's
 contact queries, self-collision reports, clearance, held bodies, the ACM and the floor (speed: benchmarks/bench_core.py)."""
 
 from __future__ import annotations
@@ -12,12 +12,12 @@ import pinocchio as pin
 import pybullet as p
 import pytest
 
-from momagen.assets import build_body
-from momagen.collision import CollisionReport, CollisionWorld
 from momagen.errors import UnknownNameError
-from momagen.geometry import T_from_xyyaw, T_inv, make_T, matrix_to_quat
-from momagen.robot import RobotSpec, available_robots, load_robot
-from momagen.scene import SceneSpec, load_scene
+from momagen.planning.collision import CollisionReport, CollisionWorld
+from momagen.world.assets import build_body
+from momagen.world.geometry import T_from_xyyaw, T_inv, make_T, matrix_to_quat
+from momagen.world.robot import RobotSpec, available_robots, load_robot
+from momagen.world.scene import SceneSpec, load_scene
 
 DEMO_ROOM = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
 PENETRATION_M = -1e-4  # both checkers call a pair colliding below this signed distance

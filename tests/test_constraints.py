@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from momagen.errors import UnknownNameError
-from momagen.kinematics import IKResult
-from momagen.robot import load_robot
+from momagen.planning.kinematics import IKResult
 from momagen.tamp.constraints import (
     CONSTRAINTS,
     BimanualTiming,
@@ -21,6 +20,7 @@ from momagen.tamp.constraints import (
     make_constraint,
 )
 from momagen.tamp.methods import METHODS, get_method
+from momagen.world.robot import load_robot
 
 
 def ik(success: bool, reason: str = "converged") -> IKResult:

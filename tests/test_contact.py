@@ -8,15 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from momagen.assets import build_body
-from momagen.collision import CollisionWorld
-from momagen.demo_io import StepRecorder, load_demo
 from momagen.errors import UnknownNameError
-from momagen.geometry import make_T, pose_error
-from momagen.kinematics import Kinematics
-from momagen.predicates import make_checker
-from momagen.replay import backend_config_for
-from momagen.scripted import joint_ramp
+from momagen.io.demos import StepRecorder, load_demo
+from momagen.io.replay import backend_config_for
+from momagen.planning.collision import CollisionWorld
+from momagen.planning.kinematics import Kinematics
+from momagen.planning.motion import joint_ramp
 from momagen.sim_backends import make_backend
 from momagen.tamp.contact import (
     EXECUTION_FAILURE,
@@ -27,7 +24,10 @@ from momagen.tamp.contact import (
     track_contact,
 )
 from momagen.tamp.source import pregrasp_world, reference_pose, segment_source, transform_segment
-from momagen.task import ArmSubtask, Phase, load_task
+from momagen.taskspec.predicates import make_checker
+from momagen.taskspec.task import ArmSubtask, Phase, load_task
+from momagen.world.assets import build_body
+from momagen.world.geometry import make_T, pose_error
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,8 @@ import h5py
 import numpy as np
 import pytest
 
-from momagen.demo_io import (
+from momagen.errors import SpecError
+from momagen.io.demos import (
     OBS_KEYS,
     DatasetInfo,
     Demo,
@@ -26,11 +27,10 @@ from momagen.demo_io import (
     state_layout,
     subtask_boundaries,
 )
-from momagen.errors import SpecError
-from momagen.geometry import T_from_xyz_rpy
-from momagen.robot import load_robot
-from momagen.scene import scene_from_dict
 from momagen.sim_backends import BackendConfig, make_backend
+from momagen.world.geometry import T_from_xyz_rpy
+from momagen.world.robot import load_robot
+from momagen.world.scene import scene_from_dict
 
 SPEC = load_robot("r1")
 SCENE = scene_from_dict({
@@ -153,7 +153,7 @@ def test_a_killed_writer_keeps_every_completed_demo(tmp_path):
     script = textwrap.dedent(f"""
         import os, sys
         sys.path.insert(0, {str(__file__.rsplit('/', 1)[0])!r})
-        import momagen.demo_io as io
+        import momagen.io.demos as io
         from test_demo_io import INFO, synthetic_demo
         writer = io.DemoWriter({str(path)!r}, INFO)
         writer.append(synthetic_demo(0, 50))

@@ -14,16 +14,17 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from momagen.demo_io import load_demo
-from momagen.geometry import T_from_xyyaw
-from momagen.kinematics import Kinematics
-from momagen.scene import BodySpec, Shape
+from momagen.io.demos import load_demo
+from momagen.planning import motion
+from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
-from momagen.tamp import motion, source
+from momagen.tamp import source
 from momagen.tamp.config import GenerationConfig
 from momagen.tamp.generator import Attempt, PhasePlan
 from momagen.tamp.methods import get_method
-from momagen.task import load_task
+from momagen.taskspec.task import load_task
+from momagen.world.bodies import BodySpec, Shape
+from momagen.world.geometry import T_from_xyyaw
 
 GOAL = (1.0, 0.0, 0.0)
 

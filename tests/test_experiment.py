@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from momagen.errors import MomagenError, UnknownNameError
-from momagen.experiment import (
+from momagen.evaluation.experiment import (
     Cell,
     Part,
     cell_summary,
@@ -188,7 +188,8 @@ def test_another_seed_is_refused(tmp_path):
 
 def test_all_expands_to_every_task_level_and_method(tmp_path):
     from momagen.tamp.methods import METHODS
-    from momagen.task import LEVELS, available_tasks
+    from momagen.taskspec.levels import LEVELS
+    from momagen.taskspec.task import available_tasks
 
     cells = cells_from_args(parse_args(["--out", str(tmp_path), "--attempts", "30", "--attempts-for", "put_dishes_away=15"]))
     assert len(cells) == len(available_tasks()) * len(LEVELS) * len(METHODS)

@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from momagen.geometry import (
+from momagen.world.geometry import (
     T_from_xyyaw,
     T_from_xyz_rpy,
     T_inv,

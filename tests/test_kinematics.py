@@ -1,4 +1,4 @@
-"""Tests of momagen.kinematics on the real robot models: FK against pybullet, Jacobians by finite
+"""Tests of momagen.planning.kinematics on the real robot models: FK against pybullet, Jacobians by finite
 differences, IK round trips (FK of random configurations within limits, random base poses),
 look-at, reach, failure reasons and seeded determinism."""
 
@@ -11,9 +11,9 @@ import pybullet as p
 import pytest
 
 from momagen.errors import UnknownNameError
-from momagen.geometry import T_from_xyyaw, pose_error, quat_to_matrix, rotation_angle
-from momagen.kinematics import IKOptions, IKResult, Kinematics
-from momagen.robot import RobotSpec, available_robots, load_robot
+from momagen.planning.kinematics import IKOptions, IKResult, Kinematics
+from momagen.world.geometry import T_from_xyyaw, pose_error, quat_to_matrix, rotation_angle
+from momagen.world.robot import RobotSpec, available_robots, load_robot
 
 POS_TOL_M = 1e-3
 ROT_TOL_RAD = math.radians(1.0)

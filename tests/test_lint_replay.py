@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from momagen import lint, replay
-from momagen.demo_io import (
+from momagen.authoring.lint import lint_task
+from momagen.authoring.scripted import Grippers, T_world_side_grasp, actions_for, hold, solve_or_raise
+from momagen.io.demos import (
     DatasetInfo,
     Demo,
     DemoWriter,
@@ -24,13 +26,12 @@ from momagen.demo_io import (
     load_demo,
     scene_to_dict,
 )
-from momagen.kinematics import Kinematics
-from momagen.lint import lint_task
-from momagen.predicates import make_checker
-from momagen.replay import replay_demo
-from momagen.scripted import Grippers, T_world_side_grasp, actions_for, hold, joint_ramp, solve_or_raise
+from momagen.io.replay import replay_demo
+from momagen.planning.kinematics import Kinematics
+from momagen.planning.motion import joint_ramp
 from momagen.sim_backends import BackendConfig, make_backend
-from momagen.task import load_task
+from momagen.taskspec.predicates import make_checker
+from momagen.taskspec.task import load_task
 
 SCENE_YAML = """
 robot: {base: [0.0, 0.0, 0.0], keyframe: canonical}

@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from momagen.demo_io import list_demos, load_demo
+from momagen.io.demos import list_demos, load_demo
 from momagen.tamp.contact import straight_line
 from momagen.tamp.methods import METHODS, Method, register_method
-from momagen.task import load_task
+from momagen.taskspec.task import load_task
 
 REPLAYING = [m for m in METHODS.values() if m.base == "replay"]
 
@@ -72,8 +72,8 @@ def test_planning_needs_the_constraints_it_relies_on():
 
 def test_goals_keep_the_commanded_heading_turns():
     """A goal heading 2 pi away from the commanded one is the same heading: no spin in place."""
-    from momagen.demo_io import load_demo as load
-    from momagen.kinematics import Kinematics
+    from momagen.io.demos import load_demo as load
+    from momagen.planning.kinematics import Kinematics
     from momagen.sim_backends import make_backend
     from momagen.tamp import source
     from momagen.tamp.config import GenerationConfig

@@ -1,4 +1,4 @@
-"""Tests of momagen.tamp.motion: toy mazes with geometric validity, failure reasons, the time law,
+"""Tests of momagen.planning.motion: toy mazes with geometric validity, failure reasons, the time law,
 and the real robot in the apartment (base across the room, left arm to the dining table)."""
 
 from __future__ import annotations
@@ -9,12 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from momagen.collision import CollisionWorld
-from momagen.geometry import wrap_angle
-from momagen.kinematics import Kinematics
-from momagen.robot import RobotSpec, load_robot
-from momagen.scene import load_scene
-from momagen.tamp.motion import (
+from momagen.planning.collision import CollisionWorld
+from momagen.planning.kinematics import Kinematics
+from momagen.planning.motion import (
     PlanResult,
     base_validity,
     interpolate_check,
@@ -23,6 +20,9 @@ from momagen.tamp.motion import (
     plan_joints,
     time_parametrize,
 )
+from momagen.world.geometry import wrap_angle
+from momagen.world.robot import RobotSpec, load_robot
+from momagen.world.scene import load_scene
 
 APARTMENT = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "apartment.yaml"
 ROOM_XY = ((-3.95, 3.95), (-2.95, 2.95))

@@ -8,12 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from momagen import predicates
-from momagen.assets import body_surfaces
-from momagen.dust import TOUCH_DISTANCE_M, Dust, bristle_shape, distance_to_box, floor_height_m, sunflower_disc
 from momagen.errors import SpecError
-from momagen.geometry import T_from_xyz_rpy
-from momagen.predicates import (
+from momagen.sim_backends import BackendConfig, make_backend
+from momagen.taskspec import predicates
+from momagen.taskspec.dust import TOUCH_DISTANCE_M, Dust, bristle_shape, distance_to_box, floor_height_m, sunflower_disc
+from momagen.taskspec.predicates import (
     Param,
     SuccessChecker,
     available_predicates,
@@ -22,10 +21,11 @@ from momagen.predicates import (
     register_predicate,
     validate_success,
 )
-from momagen.robot import load_robot
-from momagen.scene import SceneSpec, scene_from_dict
-from momagen.sim_backends import BackendConfig, make_backend
-from momagen.task import available_tasks, load_task
+from momagen.taskspec.task import available_tasks, load_task
+from momagen.world.assets import body_surfaces
+from momagen.world.geometry import T_from_xyz_rpy
+from momagen.world.robot import load_robot
+from momagen.world.scene import SceneSpec, scene_from_dict
 
 PATH = Path("task.yaml")
 

@@ -10,12 +10,12 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from momagen.assets import build_body
-from momagen.geometry import T_from_xyz_rpy
-from momagen.robot import load_robot
-from momagen.scene import load_scene
 from momagen.sim_backends import BackendConfig, make_backend
 from momagen.sim_backends.base import RECORDED_BEFORE
+from momagen.world.assets import build_body
+from momagen.world.geometry import T_from_xyz_rpy
+from momagen.world.robot import load_robot
+from momagen.world.scene import load_scene
 
 SCENE_PATH = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
 MOVERS = ["cup", "plate", "chair", "plant"]  # the dynamic bodies of demo_room

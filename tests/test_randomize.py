@@ -14,27 +14,26 @@ import fcl
 import numpy as np
 import pytest
 
-from momagen.assets import body_surfaces, build_body
 from momagen.errors import MomagenError, SpecError, UnknownNameError
-from momagen.geometry import T_from_xyz_rpy, T_inv, wrap_angle, yaw_of
-from momagen.randomize import (
-    LEVELS,
+from momagen.sim_backends import make_backend
+from momagen.taskspec.levels import LEVELS, ObjectPlacement, validate_randomization
+from momagen.taskspec.randomize import (
     LIFT_M,
     SETTLE_S,
     SETTLE_TOLERANCE_M,
     TASK_OBJECT_MARGIN_M,
     FloorGrid,
-    ObjectPlacement,
     RandomizationError,
     Rejection,
     SceneSample,
     SceneSampler,
     sample_scene,
-    validate_randomization,
 )
-from momagen.scene import BodySpec, SceneSpec
-from momagen.sim_backends import make_backend
-from momagen.task import available_tasks, load_task
+from momagen.taskspec.task import available_tasks, load_task
+from momagen.world.assets import body_surfaces, build_body
+from momagen.world.bodies import BodySpec
+from momagen.world.geometry import T_from_xyz_rpy, T_inv, wrap_angle, yaw_of
+from momagen.world.scene import SceneSpec
 
 TASKS = available_tasks()
 SEEDS = range(50)

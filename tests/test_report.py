@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from momagen.errors import MomagenError
-from momagen.report import (
+from momagen.evaluation.report import (
     FAILS,
     HOLDS,
     MISSING,

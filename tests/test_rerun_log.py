@@ -12,9 +12,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from momagen.rerun_log import Recorder
-from momagen.robot import load_robot
-from momagen.scene import load_scene
+from momagen.io.rerun_log import Recorder
+from momagen.world.robot import load_robot
+from momagen.world.scene import load_scene
 
 DEMO_ROOM = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
 

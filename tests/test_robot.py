@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from momagen.errors import SpecError, UnknownNameError
-from momagen.robot import GROUPS, available_robots, load_robot
+from momagen.world.robot import GROUPS, available_robots, load_robot
 
 R1_DIR = Path(__file__).resolve().parents[1] / "momagen" / "robots" / "r1"
 

@@ -11,10 +11,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from momagen.collision import CollisionWorld
-from momagen.geometry import T_from_xyyaw, make_T, pose_error, wrap_angle
-from momagen.kinematics import Kinematics
-from momagen.scene import BodySpec, SceneSpec, Shape
+from momagen.planning.collision import CollisionWorld
+from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
 from momagen.tamp.samplers import (
     BaseCandidate,
@@ -27,7 +25,10 @@ from momagen.tamp.samplers import (
     torso_candidates,
 )
 from momagen.tamp.visibility import gaze_angles, make_visibility_fn, object_surface_points
-from momagen.task import load_task
+from momagen.taskspec.task import load_task
+from momagen.world.bodies import BodySpec, Shape
+from momagen.world.geometry import T_from_xyyaw, make_T, pose_error, wrap_angle
+from momagen.world.scene import SceneSpec
 
 BASE_STAGES = {"base_footprint", "base_reach", "base_visibility"}
 ARM_STAGES = {"arm_ik", "arm_collision", "contact_ik", "contact_collision"}

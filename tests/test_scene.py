@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from momagen.assets import KINDS, build_body
 from momagen.errors import SpecError, UnknownNameError
-from momagen.scene import load_scene, scene_from_dict
+from momagen.world.assets import KINDS, build_body
+from momagen.world.scene import load_scene, scene_from_dict
 
 DEMO_ROOM = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
 

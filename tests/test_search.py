@@ -12,9 +12,9 @@ import h5py
 import numpy as np
 import pytest
 
-from momagen.demo_io import list_demos, load_demo
-from momagen.replay import replay_demo
-from momagen.task import load_task
+from momagen.io.demos import list_demos, load_demo
+from momagen.io.replay import replay_demo
+from momagen.taskspec.task import load_task
 
 SEARCH = [sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D0"]
 STATS_KEYS = {"task", "level", "method", "backend", "seed", "attempts", "successes", "success_rate", "visibility_nav",

@@ -10,10 +10,7 @@ import numpy as np
 import pytest
 
 from momagen.errors import MomagenError, SpecError, UnknownNameError
-from momagen.geometry import T_from_xyz_rpy, make_T
-from momagen.kinematics import Kinematics
-from momagen.robot import load_robot
-from momagen.scene import BodySpec, Shape, load_scene
+from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import (
     GRASP_MODES,
     ActionError,
@@ -25,6 +22,10 @@ from momagen.sim_backends import (
     mass_properties,
 )
 from momagen.tamp.config import GenerationConfig
+from momagen.world.bodies import BodySpec, Shape
+from momagen.world.geometry import T_from_xyz_rpy, make_T
+from momagen.world.robot import load_robot
+from momagen.world.scene import load_scene
 
 SCENE_PATH = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
 

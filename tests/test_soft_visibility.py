@@ -10,16 +10,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from momagen.assets import build_body
-from momagen.demo_io import load_demo
-from momagen.geometry import make_T
-from momagen.kinematics import Kinematics
+from momagen.io.demos import load_demo
+from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
 from momagen.tamp import source, visibility
 from momagen.tamp.config import GenerationConfig
 from momagen.tamp.generator import Attempt
 from momagen.tamp.methods import get_method
-from momagen.task import load_task
+from momagen.taskspec.task import load_task
+from momagen.world.assets import build_body
+from momagen.world.geometry import make_T
 
 BOX_XY = (1.6, -1.3)  # on the table, 0.4 m from the cup towards the start at the origin
 

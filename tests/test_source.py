@@ -8,10 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from momagen.demo_io import T_from_pose7, load_demo
 from momagen.errors import SpecError
-from momagen.geometry import T_from_xyyaw, T_from_xyz_rpy, T_inv, rpy_to_matrix
-from momagen.robot import SIDES
+from momagen.io.demos import T_from_pose7, load_demo
 from momagen.tamp.source import (
     effective_reference,
     pregrasp_world,
@@ -21,7 +19,9 @@ from momagen.tamp.source import (
     subsample_indices,
     transform_segment,
 )
-from momagen.task import ROBOT_FRAME, Phase, load_task
+from momagen.taskspec.task import ROBOT_FRAME, Phase, load_task
+from momagen.world.geometry import T_from_xyyaw, T_from_xyz_rpy, T_inv, rpy_to_matrix
+from momagen.world.robot import SIDES
 
 
 @pytest.fixture(scope="module")

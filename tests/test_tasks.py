@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from momagen.demo_io import load_demo
-from momagen.lint import lint_task
-from momagen.replay import replay_demo
-from momagen.task import available_tasks, load_task
+from momagen.authoring.lint import lint_task
+from momagen.io.demos import load_demo
+from momagen.io.replay import replay_demo
+from momagen.taskspec.task import available_tasks, load_task
 
 TASKS = [t for t in available_tasks() if load_task(t).source_demo.is_file()]
 

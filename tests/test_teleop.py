@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from momagen.geometry import rotation_angle
-from momagen.kinematics import Kinematics
-from momagen.robot import load_robot
-from momagen.teleop import KEY_DOWN, KEY_ENTER, KEY_SPACE, KEY_TRIGGERED, KeyboardTeleop
+from momagen.authoring.teleop import KEY_DOWN, KEY_ENTER, KEY_SPACE, KEY_TRIGGERED, KeyboardTeleop
+from momagen.planning.kinematics import Kinematics
+from momagen.world.geometry import rotation_angle
+from momagen.world.robot import load_robot
 
 DT = 1 / 30
 

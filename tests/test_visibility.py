@@ -11,11 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from momagen.assets import build_body
-from momagen.geometry import T_from_xyz_rpy, T_look_at, make_T
-from momagen.kinematics import Kinematics
-from momagen.robot import load_robot
-from momagen.scene import BodySpec, SceneSpec, Shape
+from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
 from momagen.tamp.visibility import (
     GazeConfig,
@@ -40,7 +36,12 @@ from momagen.tamp.visibility import (
     visible_fraction,
     visible_mask,
 )
-from momagen.task import load_task
+from momagen.taskspec.task import load_task
+from momagen.world.assets import build_body
+from momagen.world.bodies import BodySpec, Shape
+from momagen.world.geometry import T_from_xyz_rpy, T_look_at, make_T
+from momagen.world.robot import load_robot
+from momagen.world.scene import SceneSpec
 
 W = H = 128
 TARGET_XYZ = (1.5, 0.0, 1.0)

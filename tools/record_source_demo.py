@@ -4,11 +4,11 @@
     python tools/record_source_demo.py --all
 
 The demos shipped in ``tasks/<name>/source_demo.hdf5`` were made with this tool, not by a person:
-:class:`momagen.operator.Operator` drives in legs with hesitations, weaves, overshoots and
+:class:`momagen.authoring.operator.Operator` drives in legs with hesitations, weaves, overshoots and
 corrects, pauses before contact, and moves at varying speeds. Each task's script lives in
 ``tools/source_demos/<task>.py`` as ``record(op, task) -> list of phase step marks``.
 
-The tool writes the demo (robomimic layout, see :mod:`momagen.demo_io`), then rewrites the
+The tool writes the demo (robomimic layout, see :mod:`momagen.io.demos`), then rewrites the
 ``annotation:`` block at the end of ``task.yaml`` with the recorded step indices (so the
 annotation and the demo always agree) and prints a summary. Users with a display record their
 own demos with ``tools/teleop.py`` into the same format and annotate them by hand.
@@ -26,16 +26,16 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from momagen.authoring.operator import Operator
 from momagen.cli import run
-from momagen.collision import CollisionWorld
-from momagen.demo_io import DatasetInfo, DemoWriter, StepRecorder, annotation_from_phases, scene_to_dict
 from momagen.errors import MomagenError
-from momagen.kinematics import Kinematics
-from momagen.operator import Operator
-from momagen.predicates import make_checker
+from momagen.io.demos import DatasetInfo, DemoWriter, StepRecorder, annotation_from_phases, scene_to_dict
+from momagen.planning.collision import CollisionWorld
+from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
 from momagen.tamp.config import GenerationConfig
-from momagen.task import ArmSubtask, Phase, TaskSpec, available_tasks, load_task
+from momagen.taskspec.predicates import make_checker
+from momagen.taskspec.task import ArmSubtask, Phase, TaskSpec, available_tasks, load_task
 
 SCRIPTS = Path(__file__).resolve().parent / "source_demos"
 REPO = Path(__file__).resolve().parents[1]

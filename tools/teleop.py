@@ -2,11 +2,11 @@
 
     python tools/teleop.py --task pick_cup [--out my_demo.hdf5] [--grasp-mode assisted]
 
-Needs a display. The keys are listed in :mod:`momagen.teleop` (and printed at start): drive the
+Needs a display. The keys are listed in :mod:`momagen.authoring.teleop` (and printed at start): drive the
 base with W/A/S/D/Q/E, jog the selected hand with I/K/J/L/U/O (rotations Z/X/C/V/B/N), pick the
 arm with 1/2, toggle its gripper with SPACE, ENTER starts and stops a recording, BACKSPACE
 discards it, ESC quits. Each saved recording is appended to ``--out`` as ``data/demo_<i>`` (the
-layout of :mod:`momagen.demo_io`); annotate its phases in the task's ``task.yaml`` and check
+layout of :mod:`momagen.io.demos`); annotate its phases in the task's ``task.yaml`` and check
 them with ``python -m momagen.lint``.
 """
 
@@ -20,13 +20,13 @@ from pathlib import Path
 
 import pybullet as p
 
-from momagen import teleop
+from momagen.authoring import teleop
 from momagen.cli import run
-from momagen.demo_io import DatasetInfo, DemoWriter, StepRecorder, scene_to_dict
 from momagen.errors import MomagenError
-from momagen.kinematics import Kinematics
+from momagen.io.demos import DatasetInfo, DemoWriter, StepRecorder, scene_to_dict
+from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
-from momagen.task import available_tasks, load_task
+from momagen.taskspec.task import available_tasks, load_task
 
 REPO = Path(__file__).resolve().parents[1]
 

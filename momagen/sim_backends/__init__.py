@@ -1,6 +1,6 @@
 """Simulator backends behind one interface, :class:`SimBackend`, chosen by name.
 
->>> from momagen.robot import load_robot
+>>> from momagen.world.robot import load_robot
 >>> from momagen.sim_backends import make_backend
 >>> sim = make_backend("pybullet", load_robot("r1"))
 """
@@ -8,7 +8,6 @@
 from __future__ import annotations
 
 from momagen.errors import UnknownNameError
-from momagen.robot import RobotSpec
 from momagen.sim_backends.base import (
     GRASP_MODES,
     ActionError,
@@ -24,6 +23,7 @@ from momagen.sim_backends.base import (
     shapes_volume,
 )
 from momagen.sim_backends.pybullet_backend import PyBulletBackend
+from momagen.world.robot import RobotSpec
 
 _BACKENDS: dict[str, type[SimBackend]] = {}
 

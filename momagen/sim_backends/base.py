@@ -12,9 +12,9 @@ Conventions:
   absolute torso and arm joint targets, and one gripper command per hand in [-1, 1]
   (-1 open, +1 closed);
 * poses are 4x4 transforms ``T_world_frame``; a body's frame is the one of its
-  :class:`~momagen.scene.BodySpec` (bottom centre), a link's is its URDF link frame;
+  :class:`~momagen.world.bodies.BodySpec` (bottom centre), a link's is its URDF link frame;
 * cameras use the body convention (+x forward, +y left, +z up); images use the pinhole
-  convention of :meth:`~momagen.robot.CameraSpec.intrinsics` (u right, v down, principal point
+  convention of :meth:`~momagen.world.robot.CameraSpec.intrinsics` (u right, v down, principal point
   at the image centre).
 """
 
@@ -30,8 +30,9 @@ from typing import Any, ClassVar
 import numpy as np
 
 from momagen.errors import MomagenError, SpecError, UnknownNameError
-from momagen.robot import ArmSpec, RobotSpec
-from momagen.scene import BodySpec, SceneSpec, Shape
+from momagen.world.bodies import BodySpec, Shape
+from momagen.world.robot import ArmSpec, RobotSpec
+from momagen.world.scene import SceneSpec
 
 GRASP_MODES = ("physical", "assisted")
 

@@ -56,9 +56,6 @@ import numpy as np
 import pybullet as p
 
 from momagen.errors import MomagenError, SpecError, UnknownNameError
-from momagen.geometry import T_inv, make_T, matrix_to_quat
-from momagen.robot import RobotSpec
-from momagen.scene import BodySpec, SceneSpec, Shape
 from momagen.sim_backends.base import (
     Attachment,
     BackendConfig,
@@ -71,6 +68,10 @@ from momagen.sim_backends.base import (
     shapes_volume,
 )
 from momagen.sim_backends.pybullet_sleep import Sleepers
+from momagen.world.bodies import BodySpec, Shape
+from momagen.world.geometry import T_inv, make_T, matrix_to_quat
+from momagen.world.robot import RobotSpec
+from momagen.world.scene import SceneSpec
 
 _SCENE_TOKENS = itertools.count(1)
 _FAR_M = 1.0e4  # where _clear_contact_cache parks moving bodies, far from everything

@@ -14,14 +14,6 @@ from momagen.tamp.contact import q_from_action as q_from_action
 from momagen.tamp.contact import retract as retract
 from momagen.tamp.contact import retract_paths as retract_paths
 from momagen.tamp.contact import track_contact as track_contact
-from momagen.tamp.motion import FAILURES as FAILURES
-from momagen.tamp.motion import PlanResult as PlanResult
-from momagen.tamp.motion import base_validity as base_validity
-from momagen.tamp.motion import interpolate_check as interpolate_check
-from momagen.tamp.motion import joint_validity as joint_validity
-from momagen.tamp.motion import plan_base as plan_base
-from momagen.tamp.motion import plan_joints as plan_joints
-from momagen.tamp.motion import time_parametrize as time_parametrize
 from momagen.tamp.samplers import BaseCandidate as BaseCandidate
 from momagen.tamp.samplers import GateResult as GateResult
 from momagen.tamp.samplers import ReachModel as ReachModel

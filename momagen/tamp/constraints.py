@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from momagen.errors import UnknownNameError
-from momagen.kinematics import IKResult
-from momagen.robot import RobotSpec
+from momagen.planning.kinematics import IKResult
+from momagen.world.robot import RobotSpec
 
 
 @dataclass(frozen=True)

@@ -47,12 +47,12 @@ import numpy as np
 import pinocchio as pin
 
 from momagen.errors import UnknownNameError
-from momagen.geometry import pose_error
-from momagen.kinematics import IKOptions, Kinematics
-from momagen.robot import SIDES, RobotSpec
-from momagen.scripted import joint_ramp
+from momagen.planning.kinematics import IKOptions, Kinematics
+from momagen.planning.motion import joint_ramp
 from momagen.sim_backends.base import SimBackend
-from momagen.task import RETRACT_TYPES
+from momagen.taskspec.task import RETRACT_TYPES
+from momagen.world.geometry import pose_error
+from momagen.world.robot import SIDES, RobotSpec
 
 log = logging.getLogger(__name__)
 
@@ -256,7 +256,7 @@ def straight_line(T_from: np.ndarray, T_to: np.ndarray, step_m: float, step_rad:
 # ------------------------------------------------------------------ retraction
 
 class CollisionChecker(Protocol):
-    """What :func:`retract` needs of a collision world (:class:`momagen.collision.CollisionWorld`)."""
+    """What :func:`retract` needs of a collision world (:class:`momagen.planning.collision.CollisionWorld`)."""
 
     def in_collision(self, q: np.ndarray) -> bool: ...
 
@@ -378,7 +378,7 @@ def retract(backend: SimBackend, kin: Kinematics, spec: RobotSpec, q_cmd: np.nda
             speed: float = 0.6) -> RetractResult:
     """Retract arm ``side`` after its contact segment as annotated (see :func:`retract_paths`).
 
-    A smooth joint ramp (:func:`momagen.scripted.joint_ramp`, ``speed`` x the velocity limits)
+    A smooth joint ramp (:func:`momagen.planning.motion.joint_ramp`, ``speed`` x the velocity limits)
     sent through ``send``, checked against ``world`` when given. When the annotated move is
     infeasible (IK, collision) the torso alone goes to its canonical pose; when that is too, nothing
     moves. Failures are logged, never raised. ``grippers`` default to :func:`held_gripper_commands`;
@@ -422,7 +422,7 @@ def retract(backend: SimBackend, kin: Kinematics, spec: RobotSpec, q_cmd: np.nda
 def held_objects_ok(backend: SimBackend, phase: Any) -> tuple[bool, str]:
     """Does each active arm of ``phase`` hold exactly its ``attached_obj`` (None: nothing)?
 
-    ``phase`` is a :class:`momagen.task.Phase` or :class:`momagen.tamp.source.PhaseSegments`
+    ``phase`` is a :class:`momagen.taskspec.task.Phase` or :class:`momagen.tamp.source.PhaseSegments`
     (anything with ``arms: {side: obj with attached_obj, or None}``). Idle arms are not checked
     (one may carry an object through a phase it does not act in). A mismatch is failure class
     :data:`HELD_OBJECT_LOST`."""

@@ -24,14 +24,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from momagen.collision import CollisionWorld
-from momagen.demo_io import Demo, StepRecorder
-from momagen.geometry import T_from_xyyaw, T_inv, wrap_angle
-from momagen.kinematics import IKOptions, Kinematics
-from momagen.predicates import make_checker
-from momagen.scene import SceneSpec
+from momagen.io.demos import Demo, StepRecorder
+from momagen.planning import motion
+from momagen.planning.collision import CollisionWorld
+from momagen.planning.kinematics import IKOptions, Kinematics
 from momagen.sim_backends import SimBackend
-from momagen.tamp import contact, motion, routes, samplers, source, visibility
+from momagen.tamp import contact, routes, samplers, source, visibility
 from momagen.tamp.config import GenerationConfig
 from momagen.tamp.constraints import (
     BimanualTiming,
@@ -41,7 +39,10 @@ from momagen.tamp.constraints import (
 )
 from momagen.tamp.methods import Method
 from momagen.tamp.tree import BudgetExceeded, SearchTree
-from momagen.task import ROBOT_FRAME, TaskSpec
+from momagen.taskspec.predicates import make_checker
+from momagen.taskspec.task import ROBOT_FRAME, TaskSpec
+from momagen.world.geometry import T_from_xyyaw, T_inv, wrap_angle
+from momagen.world.scene import SceneSpec
 
 log = logging.getLogger(__name__)
 # Feasibility IK of the pregrasp and the sampled contact poses: the pregrasp is a free-space

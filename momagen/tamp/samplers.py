@@ -31,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from momagen.collision import CollisionWorld
-from momagen.geometry import T_from_xyyaw, wrap_angle
-from momagen.kinematics import IKOptions, IKResult, Kinematics
-from momagen.robot import RobotSpec
+from momagen.planning.collision import CollisionWorld
+from momagen.planning.kinematics import IKOptions, IKResult, Kinematics
 from momagen.sim_backends.base import SimBackend
 from momagen.tamp.visibility import make_visibility_fn, object_surface_points, visibility_at
+from momagen.world.geometry import T_from_xyyaw, wrap_angle
+from momagen.world.robot import RobotSpec
 
 REACH_BAND = (0.4, 0.75)  # base-to-target distances drawn in this share of the farthest horizontal reach
 TORSO_GRID = 5  # values per torso pitch joint in the reach model's torso grid

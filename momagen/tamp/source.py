@@ -36,12 +36,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from momagen.demo_io import Demo, T_from_pose7
 from momagen.errors import SpecError
-from momagen.geometry import T_from_xyyaw, T_inv, rpy_to_matrix
-from momagen.robot import SIDES
+from momagen.io.demos import Demo, T_from_pose7
 from momagen.sim_backends.base import SimBackend
-from momagen.task import ROBOT_FRAME, TaskSpec
+from momagen.taskspec.task import ROBOT_FRAME, TaskSpec
+from momagen.world.geometry import T_from_xyyaw, T_inv, rpy_to_matrix
+from momagen.world.robot import SIDES
 
 
 @dataclass(frozen=True, eq=False)

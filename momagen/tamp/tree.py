@@ -41,7 +41,7 @@ class Failure:
 class SearchTree:
     max_nodes: int
     max_seconds: float
-    recorder: Any = None  # momagen.rerun_log.Recorder or None
+    recorder: Any = None  # momagen.io.rerun_log.Recorder or None
     entity: str = "attempt"
     graph: nx.DiGraph = field(default_factory=nx.DiGraph)
     seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))

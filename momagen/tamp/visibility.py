@@ -15,7 +15,7 @@ Two measures of one thing:
 
 Camera frames use the body convention of :mod:`momagen.sim_backends.base` (+x forward, +y left,
 +z up); pixel ``u`` grows to the right (-y) and ``v`` downwards (-z), with the pinhole matrix of
-:meth:`~momagen.robot.CameraSpec.intrinsics`. Lengths in m, angles in rad.
+:meth:`~momagen.world.robot.CameraSpec.intrinsics`. Lengths in m, angles in rad.
 
 Soft visibility during navigation: :func:`face_target_path` turns the (holonomic) base along its
 planned path to keep the target at the bearing it will have on arrival, where that stays collision
@@ -31,12 +31,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from momagen.geometry import T_inv, T_look_at, wrap_angle
-from momagen.kinematics import IKOptions, Kinematics
-from momagen.robot import CameraSpec, RobotSpec
-from momagen.scene import BodySpec
+from momagen.planning.kinematics import IKOptions, Kinematics
+from momagen.planning.motion import interpolate_check, unwrap_yaw
 from momagen.sim_backends.base import CameraImage, SimBackend
-from momagen.tamp.motion import interpolate_check, unwrap_yaw
+from momagen.world.bodies import BodySpec
+from momagen.world.geometry import T_inv, T_look_at, wrap_angle
+from momagen.world.robot import CameraSpec, RobotSpec
 
 RAY_OVERSHOOT_M = 0.01  # rays end this far past their surface point, so that the point's own face is hit
 
@@ -356,7 +356,7 @@ def face_target_path(path: np.ndarray, point_xy: np.ndarray, is_valid: Callable[
     the goal (so the heading meets the goal's exactly). A waypoint whose turned heading collides
     keeps the planned one, and so do both ends of a segment whose interpolation (checked every
     ``check_m`` in x, y and yaw) collides; start and goal are the planned ones. Returns the path
-    with continuous (unwrapped) headings, for :func:`~momagen.tamp.motion.time_parametrize`,
+    with continuous (unwrapped) headings, for :func:`~momagen.planning.motion.time_parametrize`,
     which slows the drive where the heading turns fast.
     """
     path = np.asarray(path, float)

@@ -33,7 +33,7 @@ Scrub geometry. The bristle block (7 x 5 x 2.5 cm) sits under a handle whose und
 cannot sweep the near half of the pan without its handle crossing the wall. The brush is tilted
 :data:`TILT_DEG` (bristle end down) so the handle clears the rim; its lowest bristle edge moves
 :data:`HOVER_M` above the floor, inside the dust's touch distance
-(:data:`momagen.dust.TOUCH_DISTANCE_M`), so the bristles never press on the pan. The strokes (four
+(:data:`momagen.taskspec.dust.TOUCH_DISTANCE_M`), so the bristles never press on the pan. The strokes (four
 columns, to and fro across the brush, in the frame of the pan as it is actually held) were laid out
 offline against the pan's shapes with 6 mm of clearance between brush and pan and cover 15 of the
 16 dust markers; if the operator still sees too much dust (it tracks the markers itself) it goes
@@ -51,10 +51,10 @@ import math
 
 import numpy as np
 
-from momagen.dust import Dust
-from momagen.geometry import T_inv, make_T, matrix_to_quat, rotation_angle, rpy_to_matrix, yaw_of
-from momagen.operator import Operator, OperatorError
-from momagen.task import TaskSpec
+from momagen.authoring.operator import Operator, OperatorError
+from momagen.taskspec.dust import Dust
+from momagen.taskspec.task import TaskSpec
+from momagen.world.geometry import T_inv, make_T, matrix_to_quat, rotation_angle, rpy_to_matrix, yaw_of
 
 log = logging.getLogger(__name__)
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from momagen.operator import Operator, OperatorError
-from momagen.scripted import T_world_side_grasp
-from momagen.task import TaskSpec
+from momagen.authoring.operator import Operator, OperatorError
+from momagen.authoring.scripted import T_world_side_grasp
+from momagen.taskspec.task import TaskSpec
 
 SIDE = "left"
 

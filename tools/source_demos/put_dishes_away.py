@@ -32,10 +32,10 @@ import math
 
 import numpy as np
 
-from momagen.geometry import T_inv, make_T, matrix_to_quat, quat_to_matrix
-from momagen.kinematics import IKOptions
-from momagen.operator import Operator, OperatorError
-from momagen.task import TaskSpec
+from momagen.authoring.operator import Operator, OperatorError
+from momagen.planning.kinematics import IKOptions
+from momagen.taskspec.task import TaskSpec
+from momagen.world.geometry import T_inv, make_T, matrix_to_quat, quat_to_matrix
 
 RIM_MID = 0.1095  # radius (m) of the middle of the plate's rim wall (0.104..0.115)
 TILT = math.radians(40.0)  # forward pitch of the gripper from straight down

@@ -41,11 +41,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from momagen.assets import body_surfaces
-from momagen.geometry import T_inv, make_T, wrap_angle
-from momagen.operator import Operator, OperatorError
-from momagen.scripted import joint_ramp
-from momagen.task import TaskSpec
+from momagen.authoring.operator import Operator, OperatorError
+from momagen.planning.motion import joint_ramp
+from momagen.taskspec.task import TaskSpec
+from momagen.world.assets import body_surfaces
+from momagen.world.geometry import T_inv, make_T, wrap_angle
 
 SIDE = "left"
 CUP = "teacup"

@@ -7,8 +7,8 @@ from pathlib import Path
 import imageio.v2 as imageio
 import numpy as np
 
-from momagen.geometry import T_look_at
 from momagen.sim_backends import SimBackend
+from momagen.world.geometry import T_look_at
 
 EYES_PX = 256
 THIRD_PERSON_PX = (384, 256)

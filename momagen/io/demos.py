@@ -1,7 +1,7 @@
 """Demos on disk: robomimic's HDF5 layout, written step by step from a backend and read back.
 
 One layout serves the source demo of a task (``tasks/<name>/source_demo.hdf5``, one demo) and the
-generated datasets (many), so :mod:`momagen.replay` and :mod:`momagen.lint` read both::
+generated datasets (many), so :mod:`momagen.io.replay` and :mod:`momagen.authoring.lint` read both::
 
     /                                 attrs: format, task, task_path, robot, backend, backend_config (JSON),
                                              control_hz, level, method, seed (-1: none), source_demo,
@@ -54,11 +54,11 @@ from typing import Any
 import h5py
 import numpy as np
 
-from momagen.assets import build_body
 from momagen.errors import SpecError
-from momagen.geometry import T_to_pos_quat, make_T
-from momagen.robot import SIDES, RobotSpec
-from momagen.scene import SceneSpec
+from momagen.world.assets import build_body
+from momagen.world.geometry import T_to_pos_quat, make_T
+from momagen.world.robot import SIDES, RobotSpec
+from momagen.world.scene import SceneSpec
 
 log = logging.getLogger(__name__)
 
@@ -173,7 +173,7 @@ def scene_from_data(data: dict[str, Any], where: str = "<demo scene>") -> SceneS
 
 
 def annotation_from_phases(phases: Sequence[Any]) -> dict[str, Any]:
-    """The annotation of :class:`momagen.task.Phase` objects in the ``task.yaml`` schema."""
+    """The annotation of :class:`momagen.taskspec.task.Phase` objects in the ``task.yaml`` schema."""
     out = []
     for ph in phases:
         entry: dict[str, Any] = {"type": ph.type}
@@ -480,7 +480,7 @@ def load_demo(path: str | Path, index: int = 0) -> Demo:
         except KeyError as exc:
             missing = str(exc.args[0]) if exc.args else "?"
             raise SpecError(path, missing if missing.startswith("data/") else f"{where}.attrs.{missing}",
-                            "is missing: not a momagen demo file (see momagen.demo_io)") from None
+                            "is missing: not a momagen demo file (see momagen.io.demos)") from None
     T = demo.num_steps
     arrays = {"obs/joint_pos": obs.q, "obs/base_pose": obs.base_pose, "datagen_info/eef_pose": obs.eef_pose,
               **{f"datagen_info/object_poses/{n}": p for n, p in obs.object_poses.items()}}

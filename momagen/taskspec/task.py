@@ -15,11 +15,11 @@ Field reference (every field is checked; unknown fields are errors)::
     robot_start: {base: [x, y, yaw], keyframe: canonical}
     objects:                               # task objects, placed on named surfaces
       - {name: cup, kind: cup, surface: dining_table/top, at: [dx, dy], yaw_deg: 0, params: {}}
-    success: {predicate: lifted, object: cup, height_m: 0.1}      # see momagen.predicates
+    success: {predicate: lifted, object: cup, height_m: 0.1}      # see momagen.taskspec.predicates
     randomization:
       D0: {objects: {cup: {shift_m: 0.15, yaw_deg: 15}}}           # uniform shift around the default
       D1: {objects: {cup: {surface: dining_table/top, yaw_deg: 180}}}  # anywhere on a surface
-      D2: {extends: D1, floor_obstacles: {...}, clutter: {...}}     # see momagen.randomize
+      D2: {extends: D1, floor_obstacles: {...}, clutter: {...}}     # see momagen.taskspec.randomize
     sim: {physics_hz: 120}                 # optional BackendConfig overrides the task needs
     source_demo: source_demo.hdf5
     annotation:
@@ -38,23 +38,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-import numpy as np
-
-from momagen.assets import body_surfaces, build_body
 from momagen.errors import SpecError, UnknownNameError, read_yaml
-from momagen.geometry import T_from_xyz_rpy
-from momagen.robot import SIDES, RobotSpec, load_robot
-from momagen.scene import BodySpec, SceneSpec, load_scene
 from momagen.sim_backends.base import BackendConfig
+from momagen.taskspec.levels import LevelSpec, validate_randomization
+from momagen.taskspec.predicates import validate_success
+from momagen.world.assets import build_body
+from momagen.world.geometry import T_from_xyz_rpy
+from momagen.world.robot import SIDES, RobotSpec, load_robot
+from momagen.world.scene import SceneSpec, load_scene, resolve_surface
 
-if TYPE_CHECKING:  # randomize imports this module
-    from momagen.randomize import LevelSpec
-
-REPO_TASKS_DIR = Path(__file__).resolve().parents[1] / "tasks"
-SCENES_DIR = Path(__file__).resolve().parent / "scenes"
-LEVELS = ("D0", "D1", "D2")
+REPO_TASKS_DIR = Path(__file__).resolve().parents[2] / "tasks"
+SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
 RETRACT_TYPES = ("no_retract", "retract_to_canonical_pose", "retract_to_canonical_pose_maintain_orn",
                  "retract_to_start_of_arm_mp")
 PHASE_TYPES = ("uncoordinated", "coordinated")
@@ -163,21 +159,6 @@ def _mapping(path: Path, fld: str, value: Any, allowed: set[str], required: set[
     return value
 
 
-def resolve_surface(scene: SceneSpec, ref: str, path: Path, fld: str) -> tuple[BodySpec, str, np.ndarray, tuple[float, float]]:
-    """``body/surface`` -> (body, surface name, T_world_surface, half extents)."""
-    if not isinstance(ref, str) or "/" not in ref:
-        raise _fail(path, fld, f"expected 'body/surface' such as 'dining_table/top', got {ref!r}")
-    body_name, surf = ref.split("/", 1)
-    if body_name not in scene.names:
-        raise _fail(path, fld, f"no body '{body_name}' in the scene (bodies: {', '.join(scene.names)})")
-    body = scene.body(body_name)
-    surfaces = body_surfaces(body)
-    if surf not in surfaces:
-        raise _fail(path, fld, f"body '{body_name}' has no surface '{surf}' (surfaces: {', '.join(surfaces) or 'none'})")
-    s = surfaces[surf]
-    return body, surf, body.T_world_body @ s.T_body_surface, s.half_extents
-
-
 def _parse(path: Path, data: Any) -> TaskSpec:
     top = _mapping(path, "", data, {"name", "description", "robot", "scene", "robot_start", "objects", "success",
                                      "randomization", "source_demo", "annotation", "sim"},
@@ -231,9 +212,6 @@ def _parse(path: Path, data: Any) -> TaskSpec:
         names.append(name)
         placements[name] = Placement(support.name, surf, (dx, dy), yaw)
     full_scene = SceneSpec(tuple(bodies), base_t, keyframe)  # type: ignore[arg-type]
-
-    from momagen.predicates import validate_success  # predicates import TaskSpec types
-    from momagen.randomize import validate_randomization
 
     success = validate_success(top["success"], full_scene, path)
     randomization = validate_randomization(top["randomization"], full_scene, tuple(names), path)

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from momagen.geometry import rpy_to_matrix
-from momagen.kinematics import Kinematics
+from momagen.planning.kinematics import Kinematics
+from momagen.world.geometry import rpy_to_matrix
 
 KEY_DOWN, KEY_TRIGGERED = 1, 2  # pybullet's KEY_IS_DOWN and KEY_WAS_TRIGGERED bits
 KEY_ENTER, KEY_BACKSPACE, KEY_SPACE, KEY_ESC = 65309, 65288, 32, 27  # pybullet's B3G_RETURN, B3G_BACKSPACE

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from momagen.scene import BodySpec, Shape
+from momagen.world.bodies import BodySpec, Shape
 
 TOUCH_DISTANCE_M = 0.015
 """A marker is removed when the bristle box comes this close (m)."""

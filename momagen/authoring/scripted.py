@@ -9,15 +9,14 @@ velocity limits, so every motion is feasible for the position controllers.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from momagen.errors import MomagenError
-from momagen.geometry import make_T, rpy_to_matrix
-from momagen.kinematics import Kinematics
-from momagen.robot import RobotSpec
+from momagen.planning.kinematics import Kinematics
+from momagen.world.geometry import make_T, rpy_to_matrix
+from momagen.world.robot import RobotSpec
 
 
 @dataclass(frozen=True)
@@ -29,24 +28,6 @@ class Grippers:
 
     def as_tuple(self) -> tuple[float, float]:
         return (self.left, self.right)
-
-
-def ramp_duration_s(spec: RobotSpec, q_from: np.ndarray, q_to: np.ndarray, speed: float = 0.6) -> float:
-    """Time (s) to move from ``q_from`` to ``q_to`` with every joint at most ``speed`` x its limit."""
-    dq = np.abs(q_to - q_from)
-    return float(np.max(dq / (speed * spec.velocity_limits()))) if dq.size else 0.0
-
-
-def joint_ramp(spec: RobotSpec, q_from: np.ndarray, q_to: np.ndarray, dt: float, speed: float = 0.6,
-               min_steps: int = 1) -> np.ndarray:
-    """Joint vectors (T x n) from ``q_from`` (excluded) to ``q_to`` (included), smooth in time.
-
-    A cosine (minimum-jerk-like) time profile; the peak speed stays under ``speed * pi / 2`` of
-    each joint's limit, which is below the limit for ``speed <= 0.6``.
-    """
-    steps = max(min_steps, int(math.ceil(ramp_duration_s(spec, q_from, q_to, speed) / dt)))
-    s = 0.5 - 0.5 * np.cos(np.linspace(0.0, math.pi, steps + 1)[1:])
-    return q_from + s[:, None] * (q_to - q_from)
 
 
 def actions_for(spec: RobotSpec, qs: np.ndarray, grippers: Grippers) -> np.ndarray:

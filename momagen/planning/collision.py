@@ -1,7 +1,7 @@
 """Planning-world collision checking, independent of any simulator.
 
 A :class:`CollisionWorld` holds the robot's URDF collision primitives, the collidable shapes of a
-:class:`~momagen.scene.SceneSpec` (python-fcl objects) and the bodies the grippers hold. Queries take
+:class:`~momagen.world.scene.SceneSpec` (python-fcl objects) and the bodies the grippers hold. Queries take
 a full ``q`` in :attr:`RobotSpec.joint_names` order (base x, y in m, yaw in rad included); poses are
 4x4 world-frame transforms, lengths in m. Floor-like structure (a ``structure`` shape whose top is
 below z = 0.01 m) is never checked.
@@ -30,8 +30,9 @@ import numpy as np
 import pinocchio as pin
 
 from momagen.errors import UnknownNameError
-from momagen.robot import RobotSpec
-from momagen.scene import BodySpec, SceneSpec
+from momagen.world.bodies import BodySpec
+from momagen.world.robot import RobotSpec
+from momagen.world.scene import SceneSpec
 
 FLOOR_TOP_Z_M = 0.01
 GRID_CELL_M = 0.1
@@ -82,7 +83,7 @@ class _Prim:
 
 def _prim(owner: str, kind: str, size: tuple[float, ...], pad: float, T_local: np.ndarray, joint: int = 0,
           held_by: str | None = None) -> _Prim:
-    """A box/cylinder/sphere primitive (sizes as in :class:`~momagen.scene.Shape`) grown by ``pad`` m."""
+    """A box/cylinder/sphere primitive (sizes as in :class:`~momagen.world.bodies.Shape`) grown by ``pad`` m."""
     if kind == "box":
         half = np.asarray(size, float) / 2 + pad
         geom, radius, bound = fcl.Box(*(2 * half)), 0.0, float(np.linalg.norm(half))
@@ -104,7 +105,7 @@ def _pose(T: np.ndarray, what: str) -> np.ndarray:
 
 
 def _coal_shape(g: Any) -> tuple[str, tuple[float, ...]]:
-    """A coal primitive as (kind, size) in :class:`~momagen.scene.Shape` conventions."""
+    """A coal primitive as (kind, size) in :class:`~momagen.world.bodies.Shape` conventions."""
     kind = type(g).__name__.lower()
     if kind == "box":
         return kind, tuple(2 * np.asarray(g.halfSide))

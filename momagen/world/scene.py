@@ -2,7 +2,7 @@
 
 The same :class:`SceneSpec` is read by every simulator backend and by the planning-world
 collision checker, so what the planner avoids is exactly what the simulator collides with.
-Bodies are built from an object *kind* in :mod:`momagen.assets` and a few parameters; a scene
+Bodies are built from an object *kind* in :mod:`momagen.world.assets` and a few parameters; a scene
 file is YAML::
 
     robot: {base: [x, y, yaw], keyframe: canonical}
@@ -17,52 +17,16 @@ height of the surface it stands on.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from momagen.errors import SpecError, UnknownNameError, read_yaml
-from momagen.geometry import T_from_xyz_rpy
-
-SHAPE_KINDS = ("box", "cylinder", "sphere")
-
-
-@dataclass(frozen=True)
-class Shape:
-    """A primitive in its body's frame.
-
-    ``size``: box -> full extents (x, y, z); cylinder -> (radius, length along z); sphere -> (radius,).
-    ``collide`` False makes a visual-only shape (e.g. dust markers drawn on a pan).
-    """
-
-    kind: str
-    size: tuple[float, ...]
-    T_body_shape: np.ndarray = field(default_factory=lambda: np.eye(4))
-    rgba: tuple[float, float, float, float] = (0.7, 0.7, 0.7, 1.0)
-    collide: bool = True
-
-
-@dataclass(frozen=True)
-class BodySpec:
-    """One rigid body. ``mass`` 0 means static (furniture, walls). Friction is Coulomb's mu."""
-
-    name: str
-    kind: str
-    shapes: tuple[Shape, ...]
-    T_world_body: np.ndarray
-    mass: float = 0.0
-    friction: float = 0.8
-    category: str = "object"  # structure | furniture | object | obstacle
-    params: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def is_static(self) -> bool:
-        return self.mass <= 0.0
-
-    def with_pose(self, T_world_body: np.ndarray) -> BodySpec:
-        return replace(self, T_world_body=np.array(T_world_body, dtype=float))
+from momagen.world.assets import body_surfaces, build_body
+from momagen.world.bodies import BodySpec
+from momagen.world.geometry import T_from_xyz_rpy
 
 
 @dataclass(frozen=True)
@@ -96,10 +60,23 @@ def pose_from_list(values: list[float], file: str | Path, field_name: str) -> np
     return T_from_xyz_rpy(v[:3], (0.0, 0.0, v[3]) if len(v) == 4 else v[3:])
 
 
+def resolve_surface(scene: SceneSpec, ref: str, path: Path, fld: str) -> tuple[BodySpec, str, np.ndarray, tuple[float, float]]:
+    """``body/surface`` -> (body, surface name, T_world_surface, half extents)."""
+    if not isinstance(ref, str) or "/" not in ref:
+        raise SpecError(path, fld, f"expected 'body/surface' such as 'dining_table/top', got {ref!r}")
+    body_name, surf = ref.split("/", 1)
+    if body_name not in scene.names:
+        raise SpecError(path, fld, f"no body '{body_name}' in the scene (bodies: {', '.join(scene.names)})")
+    body = scene.body(body_name)
+    surfaces = body_surfaces(body)
+    if surf not in surfaces:
+        raise SpecError(path, fld, f"body '{body_name}' has no surface '{surf}' (surfaces: {', '.join(surfaces) or 'none'})")
+    s = surfaces[surf]
+    return body, surf, body.T_world_body @ s.T_body_surface, s.half_extents
+
+
 def scene_from_dict(data: Any, file: str | Path = "<scene>") -> SceneSpec:
     """Build a scene from parsed YAML; errors name the file and the field."""
-    from momagen.assets import build_body  # assets imports this module for Shape and BodySpec
-
     if not isinstance(data, dict):
         raise SpecError(file, None, "a scene must be a mapping with 'bodies' and 'robot'")
     unknown = set(data) - {"bodies", "robot"}

@@ -6,8 +6,8 @@ off the straight line, overshoots its stopping point and corrects back, pauses b
 moves at varying speeds. Every motion is sent to the backend as the same absolute-target 21-D
 actions a keyboard teleop would send (:mod:`tools/teleop.py`), through a recorder that stores them.
 
-Waypoints are solved with :class:`~momagen.kinematics.Kinematics` and, when a
-:class:`~momagen.collision.CollisionWorld` is given, re-solved from other random seeds until the
+Waypoints are solved with :class:`~momagen.planning.kinematics.Kinematics` and, when a
+:class:`~momagen.planning.collision.CollisionWorld` is given, re-solved from other random seeds until the
 arm configuration is collision-free (the operator "sees" the furniture).
 """
 
@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from momagen.errors import MomagenError
-from momagen.geometry import matrix_to_quat, quat_to_matrix, wrap_angle
-from momagen.kinematics import Kinematics
-from momagen.scripted import joint_ramp
+from momagen.planning.kinematics import Kinematics
+from momagen.planning.motion import joint_ramp
+from momagen.world.geometry import matrix_to_quat, quat_to_matrix, wrap_angle
 
 
 class OperatorError(MomagenError):

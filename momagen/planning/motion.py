@@ -2,7 +2,7 @@
 
 Planners receive a validity function, never the simulator or the collision world (the two
 factories :func:`base_validity` and :func:`joint_validity` build such functions from a
-:class:`~momagen.collision.CollisionWorld`). Every planner first tries the straight segment from
+:class:`~momagen.planning.collision.CollisionWorld`). Every planner first tries the straight segment from
 start to goal, checked at the planning resolution (the common case, and deterministic), and only
 then runs OMPL's RRTConnect followed by OMPL's rope shortcut (``PathSimplifier.ropeShortcutPath``:
 deterministic, and on the apartment base problem 3-10x cheaper than ``simplifySolution``, which
@@ -31,8 +31,9 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from momagen.collision import CollisionWorld
-from momagen.geometry import wrap_angle
+from momagen.planning.collision import CollisionWorld
+from momagen.world.geometry import wrap_angle
+from momagen.world.robot import RobotSpec
 
 FAILURES = ("base_plan", "arm_plan", "arm_other")
 LIMIT_TOL = 1e-3  # rad or m a start or goal may lie outside its joint limits (then clipped)
@@ -209,6 +210,24 @@ def time_parametrize(path: np.ndarray, velocity_limits: np.ndarray, dt: float, s
     out = np.column_stack([np.interp(t, knots, path[:, j]) for j in range(path.shape[1])])
     out[0], out[-1] = path[0], path[-1]
     return out
+
+
+def ramp_duration_s(spec: RobotSpec, q_from: np.ndarray, q_to: np.ndarray, speed: float = 0.6) -> float:
+    """Time (s) to move from ``q_from`` to ``q_to`` with every joint at most ``speed`` x its limit."""
+    dq = np.abs(q_to - q_from)
+    return float(np.max(dq / (speed * spec.velocity_limits()))) if dq.size else 0.0
+
+
+def joint_ramp(spec: RobotSpec, q_from: np.ndarray, q_to: np.ndarray, dt: float, speed: float = 0.6,
+               min_steps: int = 1) -> np.ndarray:
+    """Joint vectors (T x n) from ``q_from`` (excluded) to ``q_to`` (included), smooth in time.
+
+    A cosine (minimum-jerk-like) time profile; the peak speed stays under ``speed * pi / 2`` of
+    each joint's limit, which is below the limit for ``speed <= 0.6``.
+    """
+    steps = max(min_steps, int(math.ceil(ramp_duration_s(spec, q_from, q_to, speed) / dt)))
+    s = 0.5 - 0.5 * np.cos(np.linspace(0.0, math.pi, steps + 1)[1:])
+    return q_from + s[:, None] * (q_to - q_from)
 
 
 def base_validity(world: CollisionWorld, q_template: np.ndarray, base_indices: np.ndarray) -> Callable[[float, float, float], bool]:

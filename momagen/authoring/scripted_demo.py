@@ -1,4 +1,4 @@
-"""``python -m momagen.demo``: the robot drives to a table while looking at a cup, picks it up.
+"""``python -m momagen.authoring.scripted_demo``: the robot drives to a table while looking at a cup, picks it up.
 
 A scripted run of the foundation pieces end to end: the scene file, the PyBullet backend, the
 pinocchio look-at and arm IK, physical grasping, camera rendering and rerun logging. It writes
@@ -21,18 +21,19 @@ from pathlib import Path
 
 import numpy as np
 
+from momagen.authoring.scripted import Grippers, IKFailed, T_world_side_grasp, actions_for, hold, solve_or_raise
 from momagen.cli import run
-from momagen.geometry import yaw_of
-from momagen.kinematics import Kinematics
-from momagen.rerun_log import Recorder
-from momagen.robot import RobotSpec, load_robot
-from momagen.scene import SceneSpec, load_scene
-from momagen.scripted import Grippers, IKFailed, T_world_side_grasp, actions_for, hold, joint_ramp, solve_or_raise
+from momagen.io.rerun_log import Recorder
+from momagen.io.video import SideBySideVideo
+from momagen.planning.kinematics import Kinematics
+from momagen.planning.motion import joint_ramp
 from momagen.sim_backends import BackendConfig, SimBackend, available_backends, make_backend
-from momagen.video import SideBySideVideo
+from momagen.world.geometry import yaw_of
+from momagen.world.robot import RobotSpec, load_robot
+from momagen.world.scene import SceneSpec, load_scene
 
 log = logging.getLogger(__name__)
-DEMO_ROOM = Path(__file__).resolve().parent / "scenes" / "demo_room.yaml"
+DEMO_ROOM = Path(__file__).resolve().parents[1] / "scenes" / "demo_room.yaml"
 SIDE = "left"
 
 

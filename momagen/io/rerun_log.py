@@ -21,9 +21,10 @@ from typing import Protocol
 import numpy as np
 import rerun as rr
 
-from momagen.geometry import matrix_to_quat
-from momagen.robot import RobotSpec, read_urdf_shapes
-from momagen.scene import SceneSpec, Shape
+from momagen.world.bodies import Shape
+from momagen.world.geometry import matrix_to_quat
+from momagen.world.robot import RobotSpec, read_urdf_shapes
+from momagen.world.scene import SceneSpec
 
 
 class CameraFrame(Protocol):

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from momagen.errors import SpecError, UnknownNameError
-from momagen.geometry import T_from_xyz_rpy
-from momagen.scene import BodySpec, Shape
+from momagen.world.bodies import BodySpec, Shape
+from momagen.world.geometry import T_from_xyz_rpy
 
 Rgba = tuple[float, float, float, float]
 WOOD: Rgba = (0.62, 0.45, 0.30, 1.0)

@@ -33,25 +33,32 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 
-from momagen.assets import body_surfaces
-from momagen.dust import Dust, DustState
 from momagen.errors import SpecError
-from momagen.geometry import T_inv
-from momagen.scene import SceneSpec
-from momagen.task import resolve_surface
+from momagen.taskspec.dust import Dust, DustState
+from momagen.world.assets import body_surfaces
+from momagen.world.geometry import T_inv
+from momagen.world.scene import SceneSpec, resolve_surface
 
 if TYPE_CHECKING:
     from momagen.sim_backends.base import SimBackend
-    from momagen.task import TaskSpec
 
 REQUIRED = object()
 PARAM_KINDS = ("body", "surface", "bodies", "number", "count")
 SUPPORT_NORMAL_Z = 0.5  # a contact whose normal is this close to vertical supports the object from below
 TOUCH_M = 1e-3  # contacts at most this far apart count
+
+
+class HasSuccess(Protocol):
+    """What :func:`make_checker` reads of a task (a :class:`~momagen.taskspec.task.TaskSpec`): its
+    validated ``success`` mapping. A protocol, so that this module does not import the task model
+    that is built from it."""
+
+    @property
+    def success(self) -> dict[str, Any]: ...
 
 
 @dataclass(frozen=True)
@@ -209,7 +216,7 @@ def _check_param(p: Param, value: Any, scene: SceneSpec, path: Path, fld: str) -
     return int(value) if p.kind == "count" else float(value)
 
 
-def make_checker(task: TaskSpec) -> SuccessChecker:
+def make_checker(task: HasSuccess) -> SuccessChecker:
     """A fresh checker of ``task.success``; call :meth:`SuccessChecker.reset` after loading the scene."""
     return checker_from_spec(task.success)
 
@@ -321,7 +328,7 @@ class Stacked(SuccessChecker):
 @register_predicate("dust_removed")
 class DustRemoved(SuccessChecker):
     """At least ``fraction`` of ``count`` dust markers on ``object``'s floor, within ``radius_m`` of
-    its centre, were touched by ``tool``'s bristles (see :mod:`momagen.dust`)."""
+    its centre, were touched by ``tool``'s bristles (see :mod:`momagen.taskspec.dust`)."""
 
     params = {"object": Param("body", "the container with the dust (the pan)"),
               "tool": Param("body", "the tool whose lowest shape wipes the dust (the brush)"),

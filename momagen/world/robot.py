@@ -20,8 +20,10 @@ from typing import Any
 import numpy as np
 
 from momagen.errors import SpecError, UnknownNameError, read_yaml
+from momagen.world.bodies import Shape
+from momagen.world.geometry import T_from_xyz_rpy
 
-ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
+ROBOTS_DIR = Path(__file__).resolve().parents[1] / "robots"
 GROUPS = ("base", "torso", "left_arm", "left_gripper", "right_arm", "right_gripper")
 SIDES = ("left", "right")
 
@@ -201,12 +203,9 @@ def read_urdf(path: Path) -> tuple[dict[str, UrdfJoint], tuple[str, ...]]:
     return joints, links
 
 
-def read_urdf_shapes(path: Path, tag: str = "visual") -> dict[str, list[Any]]:
-    """Primitive shapes of each link (``tag`` "visual" or "collision") as :class:`momagen.scene.Shape`
+def read_urdf_shapes(path: Path, tag: str = "visual") -> dict[str, list[Shape]]:
+    """Primitive shapes of each link (``tag`` "visual" or "collision") as :class:`momagen.world.bodies.Shape`
     in the link frame; meshes are skipped (the robots shipped here have none)."""
-    from momagen.geometry import T_from_xyz_rpy
-    from momagen.scene import Shape
-
     root = ET.parse(path).getroot()
     out: dict[str, list[Shape]] = {}
     for link in root.findall("link"):

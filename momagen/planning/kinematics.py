@@ -2,7 +2,7 @@
 
 Built on pinocchio. Joint vectors ``q`` are always in ``spec.joint_names`` order (base x, y in m
 and yaw in rad first); the mapping to pinocchio's own order is made by name at load. Poses are
-4x4 transforms ``T_world_frame`` (see :mod:`momagen.geometry`).
+4x4 transforms ``T_world_frame`` (see :mod:`momagen.world.geometry`).
 
 IK never moves the base: the base pose is an input carried by ``q_seed``. An :class:`IKProblem`
 names the joints that may move and the tasks (frame poses, a head-camera look-at point). The
@@ -30,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from momagen.errors import UnknownNameError
-from momagen.robot import ArmSpec, RobotSpec
+from momagen.world.robot import ArmSpec, RobotSpec
 
 
 @dataclass(frozen=True)
