@@ -173,7 +173,7 @@ def test_the_slot_takes_the_tucked_robot_but_not_the_carry_pose(task, source_dem
     out = T_from_xyyaw(*alcove.stand_xyyaw) @ T_from_xyyaw(-START_BACK_M, 0.0, 0.0)
     line = np.array([[x, y, yaw], [out[0, 3], out[1, 3], yaw]])
     # Phase 0 drives with the arms tucked; phase 1 with the teacup, torso turned and right arm out.
-    for pose, fits in ((attempt.carry_pose(0), True), (attempt.carry_pose(1), False)):
+    for pose, fits in ((attempt.source.carry_pose(0), True), (attempt.source.carry_pose(1), False)):
         valid = motion.base_validity(world, pose, base_idx)
         assert valid(x, y, yaw)  # collision-free where it stands ...
         assert motion.interpolate_check(lambda p, valid=valid: valid(*p), line[0], line[1], 0.02, yaw_index=2) == fits  # backing out

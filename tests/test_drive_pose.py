@@ -20,7 +20,7 @@ from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
 from momagen.tamp import source
 from momagen.tamp.config import GenerationConfig
-from momagen.tamp.generator import Attempt, PhasePlan
+from momagen.tamp.generator import Attempt
 from momagen.tamp.methods import get_method
 from momagen.taskspec.task import load_task
 from momagen.world.bodies import BodySpec, Shape
@@ -40,14 +40,14 @@ def _drive(method: str):
         attempt = Attempt(task, demo, source.segment_source(demo, task), scene, backend, Kinematics(task.robot),
                           get_method(method), GenerationConfig(), np.random.default_rng(0))
         attempt.start()
-        q_carry = attempt.carry_q(0)
-        q_carry[attempt.base_idx] = GOAL
+        q_carry = attempt.navigator.carry_q(0)
+        q_carry[attempt.cmd.base_idx] = GOAL
         q_arrive = q_carry.copy()
-        q_arrive[attempt.torso_idx] = task.robot.keyframe_q("canonical")[attempt.torso_idx]
+        q_arrive[attempt.cmd.torso_idx] = task.robot.keyframe_q("canonical")[attempt.cmd.torso_idx]
         sent: list[np.ndarray] = []
-        send_q = attempt.send_q
-        attempt.send_q = lambda qs: (sent.extend(np.atleast_2d(qs)), send_q(qs))  # type: ignore[method-assign]
-        ok = attempt.drive(0, PhasePlan(GOAL, q_arrive, None, 0))
+        send_q = attempt.cmd.send_q
+        attempt.cmd.send_q = lambda qs: (sent.extend(np.atleast_2d(qs)), send_q(qs))  # type: ignore[method-assign]
+        ok = attempt.navigator.drive(0, GOAL, q_arrive, 0)
         yield attempt, q_carry, q_arrive, ok, np.array(sent), backend.joint_positions().copy()
 
 
@@ -64,21 +64,21 @@ def drive_without_gaze():
 
 def test_the_carry_pose_collides_at_the_goal_and_the_arrival_pose_does_not(drive):
     attempt, q_carry, q_arrive, _, _, _ = drive
-    assert attempt.world.in_collision(q_carry)
-    assert not attempt.world.in_collision(q_arrive)
-    result = motion.plan_base(motion.base_validity(attempt.world, q_carry, attempt.base_idx), (0.0, 0.0, 0.0), GOAL,
-                              attempt.room_bounds())
+    assert attempt.cmd.world.in_collision(q_carry)
+    assert not attempt.cmd.world.in_collision(q_arrive)
+    result = motion.plan_base(motion.base_validity(attempt.cmd.world, q_carry, attempt.cmd.base_idx), (0.0, 0.0, 0.0), GOAL,
+                              attempt.navigator.room_bounds())
     assert not result.success and result.reason == "goal in collision"
 
 
 def test_the_drive_reaches_the_goal_in_the_arrival_torso(drive):
     attempt, _, q_arrive, ok, sent, q_end = drive
     assert ok
-    assert np.allclose(q_end[attempt.base_idx], GOAL, atol=0.03)
-    assert np.allclose(q_end[attempt.torso_idx], q_arrive[attempt.torso_idx], atol=0.03)
+    assert np.allclose(q_end[attempt.cmd.base_idx], GOAL, atol=0.03)
+    assert np.allclose(q_end[attempt.cmd.torso_idx], q_arrive[attempt.cmd.torso_idx], atol=0.03)
     nodes = [d for _, d in attempt.tree.graph.nodes(data=True) if d["kind"] == "drive_pose"]
     assert [d["outcome"] for d in nodes] == ["ok"]
-    colliding = [t for t, q in enumerate(sent) if attempt.world.in_collision(q)]
+    colliding = [t for t, q in enumerate(sent) if attempt.cmd.world.in_collision(q)]
     assert not colliding, f"{len(colliding)} of {len(sent)} commanded rows collide, first at row {colliding[0]}"
 
 
@@ -87,9 +87,9 @@ def test_the_torso_takes_the_driving_pose_in_one_move(drive_without_gaze):
     it leaves with that torso and never turns to the carry pose's (which collides at the goal)."""
     attempt, q_carry, q_arrive, ok, sent, _ = drive_without_gaze
     assert ok
-    base = sent[:, attempt.base_idx[:2]]
+    base = sent[:, attempt.cmd.base_idx[:2]]
     leaves = int(np.argmax(np.linalg.norm(base - base[0], axis=1) > 1e-3))
     assert leaves > 0, "the base never moved"
-    torso = sent[:leaves, attempt.torso_idx]
-    assert np.abs(q_carry[attempt.torso_idx] - q_arrive[attempt.torso_idx]).max() > 0.1
-    assert np.allclose(torso, q_arrive[attempt.torso_idx], atol=1e-6), "the torso moved before the base left"
+    torso = sent[:leaves, attempt.cmd.torso_idx]
+    assert np.abs(q_carry[attempt.cmd.torso_idx] - q_arrive[attempt.cmd.torso_idx]).max() > 0.1
+    assert np.allclose(torso, q_arrive[attempt.cmd.torso_idx], atol=1e-6), "the torso moved before the base left"

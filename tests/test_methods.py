@@ -85,10 +85,11 @@ def test_goals_keep_the_commanded_heading_turns():
         attempt = Attempt(task, demo, source.segment_source(demo, task), task.scene, sim, Kinematics(task.robot),
                           METHODS["momagen"], GenerationConfig(), np.random.default_rng(0))
         yaw = task.robot.group_indices("base")[2]
-        attempt.q_cmd = task.robot.keyframe_q("canonical")
-        attempt.q_cmd[yaw] = 3.2  # continuous heading after a drive across +-pi
-        goal = attempt.q_cmd.copy()
+        cmd = attempt.cmd
+        cmd.q_cmd = task.robot.keyframe_q("canonical")
+        cmd.q_cmd[yaw] = 3.2  # continuous heading after a drive across +-pi
+        goal = cmd.q_cmd.copy()
         goal[yaw] = -3.05
-        assert attempt.same_heading_turns(goal)[yaw] == pytest.approx(-3.05 + 2 * np.pi)
+        assert cmd.same_heading_turns(goal)[yaw] == pytest.approx(-3.05 + 2 * np.pi)
         goal[yaw] = 3.0
-        assert attempt.same_heading_turns(goal)[yaw] == pytest.approx(3.0)
+        assert cmd.same_heading_turns(goal)[yaw] == pytest.approx(3.0)

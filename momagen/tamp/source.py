@@ -91,6 +91,11 @@ class ArmSegment:
         """The source pregrasp in the source world."""
         return self.T_world_ref_src @ self.T_ref_eef[0]
 
+    @property
+    def acts(self) -> bool:
+        """An arm acts in a phase unless it only holds its object (no contact segment)."""
+        return self.term_step > self.mp_end_step
+
 
 @dataclass(frozen=True, eq=False)
 class PhaseSegments:
@@ -109,6 +114,61 @@ class PhaseSegments:
     @property
     def coordinated(self) -> bool:
         return self.type == "coordinated"
+
+    @property
+    def acting(self) -> list[ArmSegment]:
+        """The segments of the arms that act in this phase (not idle, not only holding)."""
+        return [seg for seg in self.arms.values() if seg is not None and seg.acts]
+
+    @property
+    def look_object(self) -> str | None:
+        """The object the eyes should see in this phase: the first acting arm's reference object
+        (None when the phase's motion is in the robot frame)."""
+        return next((seg.object_ref for seg in self.acting if seg.object_ref != ROBOT_FRAME), None)
+
+    @property
+    def contact_object(self) -> str | None:
+        """The body the grippers touch on purpose in this phase (allowed to collide at contact poses)."""
+        for seg in self.acting:
+            return seg.attached_obj or (seg.object_ref if seg.object_ref != ROBOT_FRAME else None)
+        return None
+
+
+@dataclass(frozen=True, eq=False)
+class SourceMotion:
+    """The source demo's configurations (rows of steps 0..T, the final row last) read phase by phase:
+    where its operator stood at each pregrasp and how it carried things while it drove."""
+
+    q: np.ndarray
+    """(T + 1, n) joint configurations, spec order."""
+    phases: tuple[PhaseSegments, ...]
+    base_idx: np.ndarray
+    """Indices of the base joints (x, y, yaw) in q."""
+
+    @staticmethod
+    def of(demo: Demo, phases: tuple[PhaseSegments, ...], base_idx: np.ndarray) -> SourceMotion:
+        return SourceMotion(np.concatenate([demo.obs.q, demo.final.q]), phases, base_idx)
+
+    def pregrasp_step(self, i: int) -> int:
+        """The source's step at the pregrasp moment of phase ``i`` (its first acting arm's)."""
+        steps = [seg.mp_end_step for seg in self.phases[i].acting]
+        return min(min(steps), len(self.q) - 1)
+
+    def pregrasp_q(self, i: int) -> np.ndarray:
+        """The source's configuration at the pregrasp moment of phase ``i``."""
+        return self.q[self.pregrasp_step(i)]
+
+    def carry_pose(self, i: int) -> np.ndarray | None:
+        """The source's configuration while it drove in phase ``i`` (its fastest base step between the
+        phase start and the pregrasp): how the operator carried what it held. None if it did not drive."""
+        start, end = self.phases[i].start_step, self.pregrasp_step(i)
+        if end - start < 2:
+            return None
+        xy = self.q[start:end + 1][:, self.base_idx[:2]]
+        speed = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+        if speed.max() < 1e-3:
+            return None
+        return self.q[start + int(np.argmax(speed))]
 
 
 def _row_T(rows: np.ndarray, final: np.ndarray, step: int) -> np.ndarray:

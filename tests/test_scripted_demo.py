@@ -11,7 +11,7 @@ from test_rerun_log import entities
 
 def test_scripted_demo_picks_the_cup_and_writes_its_files(tmp_path):
     out = tmp_path / "demo"
-    proc = subprocess.run([sys.executable, "-m", "momagen.demo", "--out", str(out), "--frame-every", "15"],
+    proc = subprocess.run([sys.executable, "-m", "momagen.authoring.scripted_demo", "--out", str(out), "--frame-every", "15"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -23,7 +23,7 @@ def test_scripted_demo_picks_the_cup_and_writes_its_files(tmp_path):
 
 
 def test_demo_rejects_an_unknown_backend(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "momagen.demo", "--out", str(tmp_path), "--backend", "mujoco"],
+    proc = subprocess.run([sys.executable, "-m", "momagen.authoring.scripted_demo", "--out", str(tmp_path), "--backend", "mujoco"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "unknown backend 'mujoco'" in proc.stderr and "pybullet" in proc.stderr
