@@ -10,6 +10,7 @@ import ast
 from pathlib import Path
 
 import networkx as nx
+
 import momagen
 
 ROOT = Path(momagen.__file__).resolve().parent
