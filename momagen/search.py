@@ -2,11 +2,14 @@
 
     python -m momagen.search --task put_dishes_away [--level D0|D1|D2] [--num-demos N]
         [--max-attempts M] [--seed S] [--method NAME] [--backend NAME] [--config FILE]
-        [--out DIR] [--rerun] [--attempt I] [--list-methods]
+        [--out DIR] [--rerun] [--keep-failed [--video]] [--attempt I] [--list-methods]
 
 Writes ``DIR/dataset.hdf5`` (robomimic layout, every successful demo flushed as it completes),
-``DIR/stats.json`` (success rate, visibility, failures by class, time by component) and, with
-``--rerun``, ``DIR/search.rrd``. Attempt ``i`` uses the generator ``default_rng([seed, i])``
+``DIR/stats.json`` (success rate, visibility, failures by class, time by component, each attempt's
+failures tallied by cause) and, with ``--rerun``, ``DIR/search.rrd`` (one blueprint tab per attempt;
+``python -m momagen.explain DIR`` prints the same summaries). With ``--keep-failed`` each failed
+attempt's longest execution goes to ``DIR/failed.hdf5`` (and with ``--video`` to
+``DIR/failed/attempt_<i>.mp4``). Attempt ``i`` uses the generator ``default_rng([seed, i])``
 for everything it samples, so ``--attempt i`` re-runs that one attempt alone.
 """
 
@@ -29,13 +32,15 @@ from tqdm import tqdm
 from momagen.cli import run
 from momagen.errors import MomagenError, UnknownNameError
 from momagen.io.demos import DatasetInfo, Demo, DemoWriter, StepRecorder, load_demo, scene_from_data, scene_to_dict
+from momagen.io.replay import replay_demo
 from momagen.planning.kinematics import Kinematics
-from momagen.sim_backends import SimBackend, available_backends, make_backend
+from momagen.sim_backends import BackendConfig, SimBackend, available_backends, make_backend
 from momagen.tamp import source, visibility
 from momagen.tamp.config import GenerationConfig, load_config
 from momagen.tamp.constraints import CONSTRAINTS
 from momagen.tamp.generator import Attempt, AttemptResult
 from momagen.tamp.methods import METHODS, Method, get_method
+from momagen.tamp.search_log import SearchLog
 from momagen.tamp.tree import COMPONENTS, FAILURES
 from momagen.taskspec.levels import LEVELS
 from momagen.taskspec.predicates import make_checker
@@ -73,7 +78,7 @@ class RunStats:
             self.seconds[k] += v
         self.attempt_log.append({"attempt": index, "success": result.success, "failure": result.failure,
                                  "phase": result.failure_phase, "reason": result.reason, "steps": result.steps,
-                                 "visibility_nav": visibility_nav,
+                                 "visibility_nav": visibility_nav, "tally": result.tally,
                                  "seconds": {k: round(v, 3) for k, v in seconds.items()}})
 
     def to_dict(self) -> dict:
@@ -117,6 +122,19 @@ def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: 
     return recorder.finish(annotation=demo.annotation, success=True), float(np.mean(seen)) if seen else 1.0, ""
 
 
+def keep_failed(writer: DemoWriter, task: TaskSpec, index: int, result: AttemptResult, video_dir: Path | None,
+                backend: str, backend_config: BackendConfig) -> None:
+    """Append attempt ``index``'s longest failed execution to ``writer``, with why it failed as group
+    attributes; with ``video_dir``, film it there by replaying its actions open loop from its scene."""
+    run_ = result.failed_run
+    name = writer.append(run_, {"attempt": index, "failure": str(result.failure), "reason": result.reason,
+                                "failure_phase": -1 if result.failure_phase is None else int(result.failure_phase)})
+    if video_dir is not None:
+        video_dir.mkdir(parents=True, exist_ok=True)
+        run_.name = name
+        replay_demo(run_, task, backend, video=video_dir / f"attempt_{index:04d}.mp4", config=backend_config)
+
+
 def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]]) -> dict:
     phases = []
     for phase, mark in zip(task.phases, marks):
@@ -154,6 +172,9 @@ def main() -> int:
     parser.add_argument("--config", type=Path, default=None, help="YAML of GenerationConfig settings")
     parser.add_argument("--out", type=Path, default=None, help="default outputs/<task>/<level>/<time>")
     parser.add_argument("--rerun", action="store_true", help="write DIR/search.rrd with every search node")
+    parser.add_argument("--keep-failed", action="store_true",
+                        help="write each failed attempt's longest execution to DIR/failed.hdf5")
+    parser.add_argument("--video", action="store_true", help="with --keep-failed: an mp4 per failed attempt in DIR/failed/")
     parser.add_argument("--attempt", type=int, default=None, help="re-run only attempt I of this seed")
     parser.add_argument("--first-attempt", type=int, default=0,
                         help="index of the first attempt (to split one seed's attempts across processes)")
@@ -164,6 +185,8 @@ def main() -> int:
         return 0
     if not args.task:
         parser.error("--task is required")
+    if args.video and not args.keep_failed:
+        parser.error("--video needs --keep-failed (it films the failed attempts)")
     task = load_task(args.task)
     if args.level not in LEVELS:
         raise UnknownNameError("level", args.level, LEVELS)
@@ -189,7 +212,6 @@ def main() -> int:
         from momagen.io.rerun_log import Recorder
 
         recorder = Recorder(out / "search.rrd", app_id=f"momagen_{task.name}")
-        recorder.log_robot_model(task.robot)
     stats = RunStats(task.name, args.level, method.name, args.backend, args.seed)
     info = DatasetInfo(task=task.name, robot=task.robot.name, backend=args.backend,
                        backend_config=backend_config.to_dict(), control_hz=backend_config.control_hz,
@@ -202,6 +224,7 @@ def main() -> int:
     signal.signal(signal.SIGTERM, on_term)
     kin = Kinematics(task.robot)
     interrupted = False
+    failed_writer = DemoWriter(out / "failed.hdf5", info) if args.keep_failed else None
     with make_backend(args.backend, task.robot, backend_config) as backend, \
             DemoWriter(out / "dataset.hdf5", info) as writer:
         bar = tqdm(total=args.num_demos, unit="demo", dynamic_ncols=True, file=sys.stderr)
@@ -212,10 +235,9 @@ def main() -> int:
                 t0 = time.perf_counter()
                 rng = np.random.default_rng([args.seed, i])
                 sample = sample_scene(task, args.level, rng, backend=backend)
-                entity = f"attempts/{i:04d}"
-                if recorder is not None:
-                    recorder.log_scene(sample.scene, root=f"{entity}/scene")
-                attempt = Attempt(task, source_demo, phases, sample.scene, backend, kin, method, config, rng, recorder, entity)
+                log = SearchLog(recorder, f"attempts/{i:04d}", i, kin, sample.scene) if recorder is not None else None
+                attempt = Attempt(task, source_demo, phases, sample.scene, backend, kin, method, config, rng, log,
+                                  keep_failed=args.keep_failed)
                 t_setup = time.perf_counter() - t0
                 result = attempt.run()
                 t1 = time.perf_counter()
@@ -225,12 +247,15 @@ def main() -> int:
                                       if config.replay_check else (result.demo, float("nan"), ""))
                     if demo is None:
                         result = AttemptResult(False, "execution", f"the demo did not replay to success open loop: {why}",
-                                               None, result.steps, result.seconds, failure_phase=len(phases))
+                                               None, result.steps, result.seconds, failure_phase=len(phases),
+                                               tally=result.tally, failed_run=result.demo)
                     else:
                         writer.append(demo)
-                if recorder is not None:
-                    recorder.log_text(f"{entity}/result", f"success={result.success} failure={result.failure} "
-                                      f"{result.reason}", level="INFO" if result.success else "ERROR")
+                if failed_writer is not None and not result.success and result.failed_run is not None:
+                    keep_failed(failed_writer, task, i, result, out / "failed" if args.video else None, args.backend,
+                                backend_config)
+                if log is not None:
+                    log.finish(attempt.tree, result.success, result.failure, result.failure_phase, result.reason)
                 stats.add(i, result, t_setup + time.perf_counter() - t1, vis if result.success else None)
                 if result.success:
                     bar.update(1)
@@ -240,12 +265,16 @@ def main() -> int:
             interrupted = True
         finally:
             bar.close()
+            if failed_writer is not None:
+                failed_writer.close()
             (out / "stats.json").write_text(json.dumps(stats.to_dict(), indent=2))
             if recorder is not None:
                 recorder.close()
     print(f"{stats.successes}/{stats.attempts} successful demos -> {out / 'dataset.hdf5'}")
     print(f"stats: {out / 'stats.json'}" + (f", recording: {out / 'search.rrd'} (rerun {out / 'search.rrd'})"
                                              if args.rerun else ""))
+    if args.keep_failed:
+        print(f"failed attempts: {out / 'failed.hdf5'}" + (f", videos in {out / 'failed'}" if args.video else ""))
     return 130 if interrupted else 0
 
 

@@ -102,3 +102,29 @@ def test_sigterm_keeps_finished_demos_readable(tmp_path):
     assert len(demos) >= 1
     assert load_demo(out / "dataset.hdf5", 0).num_steps > 100
     assert json.loads((out / "stats.json").read_text())["successes"] == len(demos)
+
+
+def test_keep_failed_writes_each_failed_attempts_execution_and_video(tmp_path):
+    """mimicgen at D1 replays the source's base and interpolates the arm: pick_cup attempt 0 fails in
+    contact after driving, so there is an execution to keep."""
+    out = tmp_path / "failed_run"
+    proc = subprocess.run([sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D1", "--seed", "0",
+                           "--method", "mimicgen", "--num-demos", "1", "--max-attempts", "1", "--keep-failed", "--video",
+                           "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    stats = json.loads((out / "stats.json").read_text())
+    entry = stats["attempt_log"][0]
+    assert not entry["success"] and entry["steps"] == 0  # the search backed out of what it executed
+    with h5py.File(out / "failed.hdf5", "r") as f:
+        attrs = dict(f["data/demo_0"].attrs)
+        steps = f["data/demo_0/actions"].shape[0]
+    assert attrs["attempt"] == 0 and attrs["failure"] == entry["failure"] and attrs["reason"] == entry["reason"]
+    assert steps > 30  # it drove and reached before failing
+    demo = load_demo(out / "failed.hdf5")
+    assert demo.num_steps == steps and demo.success is False
+    assert (out / "failed" / "attempt_0000.mp4").stat().st_size > 10_000
+
+
+def test_video_needs_keep_failed(tmp_path):
+    proc = run_search("--video", "--out", str(tmp_path / "x"))
+    assert proc.returncode == 2 and "--video needs --keep-failed" in proc.stderr

@@ -375,11 +375,14 @@ class DemoWriter:
         data.attrs["total"] = int(sum(data[k].attrs["num_samples"] for k in data if k.startswith("demo_")))
         self.file.flush()
 
-    def append(self, demo: Demo) -> str:
-        """Write one demo and flush; returns its group name."""
+    def append(self, demo: Demo, attrs: dict[str, Any] | None = None) -> str:
+        """Write one demo (with extra group ``attrs``, e.g. why a kept failed attempt failed) and flush;
+        returns its group name."""
         name = f"demo_{self._next}"
         data = self.file["data"]
         write_demo(data.create_group(name), demo)
+        for key, value in (attrs or {}).items():
+            data[name].attrs[key] = value
         data.attrs["total"] = int(data.attrs["total"]) + demo.num_steps
         self.file.flush()
         self._next += 1

@@ -7,6 +7,9 @@ Entity layout (open the file with ``rerun FILE.rrd``)::
     world/robot/cameras/<name>   camera pinhole + rgb / depth / segmentation images
     <anything>/log               text events (search nodes, failures, ...)
 
+A search recording has one tab per attempt in its blueprint (:meth:`Recorder.add_attempt_view`) and
+a ``search`` timeline that counts nodes over the whole recording (:meth:`Recorder.tick`).
+
 Shapes are logged once as static data under ``.../shapes`` and moved by a ``Transform3D`` on the
 entity itself, so a long recording stays small. The library never prints: a recorder is passed
 in by whoever wants one, and code that gets ``None`` logs nothing.
@@ -20,6 +23,7 @@ from typing import Protocol
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from momagen.world.bodies import Shape
 from momagen.world.geometry import matrix_to_quat
@@ -54,9 +58,37 @@ class Recorder:
         self.rec = rr.RecordingStream(app_id)
         self.rec.save(str(self.path))
         self._robot_links: tuple[str, ...] = ()
+        self._ticks: dict[str, int] = {}
+        self._views: list[rrb.Container | rrb.View] = []
+        self._active: int | None = None
 
     def set_time(self, timeline: str, step: int) -> None:
         self.rec.set_time(timeline, sequence=int(step))
+
+    def tick(self, timeline: str = "search") -> int:
+        """Advance ``timeline`` by one over the whole recording (never restarting) and set it; returns
+        the new time. A search logs each node at its own tick, so attempts follow each other in time."""
+        self._ticks[timeline] = self._ticks.get(timeline, 0) + 1
+        self.set_time(timeline, self._ticks[timeline])
+        return self._ticks[timeline]
+
+    def add_attempt_view(self, root: str, title: str, look_target: np.ndarray, eye: np.ndarray, failed: bool = False) -> None:
+        """A blueprint tab for one attempt (sent with the recording on :meth:`close`): a 3-D view of
+        ``root`` (its scene and robot) seen from ``eye`` towards ``look_target``, the attempt's
+        summary document and its WARN/ERROR log lines. The first failed attempt's tab opens first."""
+        if failed and self._active is None:
+            self._active = len(self._views)
+        self._views.append(rrb.Horizontal(
+            rrb.Spatial3DView(origin="/", contents=[f"+ /{root}/**", f"- /{root}/summary"],
+                              name=f"{title}: 3-D",
+                              eye_controls=rrb.EyeControls3D(position=[float(v) for v in eye],
+                                                             look_target=[float(v) for v in look_target])),
+            rrb.Vertical(
+                rrb.TextDocumentView(origin=f"/{root}/summary", name="summary"),
+                rrb.TextLogView(origin=f"/{root}", contents=[f"+ /{root}/**", f"- /{root}/failures"], name="warnings and errors",
+                                rows=rrb.archetypes.TextLogRows(filter_by_log_level=["WARN", "ERROR"])),
+                row_shares=[1, 2]),
+            column_shares=[3, 2], name=title))
 
     def log_shapes(self, entity: str, shapes: Iterable[Shape]) -> None:
         """Log primitives (in the entity's frame) once, as static data."""
@@ -127,10 +159,30 @@ class Recorder:
     def log_text(self, entity: str, text: str, level: str = "INFO") -> None:
         self.rec.log(entity, rr.TextLog(text, level=level))
 
+    def log_document(self, entity: str, markdown: str) -> None:
+        self.rec.log(entity, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN))
+
+    def log_boxes(self, entity: str, T_world_box: list[np.ndarray], half_sizes: list[np.ndarray],
+                  color: Iterable[float] = (1.0, 0.1, 0.1, 1.0), labels: list[str] | None = None) -> None:
+        """Wire-frame boxes, each at its pose ``T_world_box`` (4x4) with ``half_sizes`` (3,) in m."""
+        self.rec.log(entity, rr.Boxes3D(half_sizes=half_sizes, centers=[T[:3, 3] for T in T_world_box],
+                                        quaternions=[rr.Quaternion(xyzw=matrix_to_quat(T[:3, :3])) for T in T_world_box],
+                                        colors=[_rgba8(color)] * len(T_world_box), labels=labels, radii=0.01,
+                                        fill_mode=rr.components.FillMode.MajorWireframe))
+
+    def clear(self, entity: str) -> None:
+        """Nothing at ``entity`` (and below) from the current time on."""
+        self.rec.log(entity, rr.Clear(recursive=True))
+
     def log_scalar(self, entity: str, value: float) -> None:
         self.rec.log(entity, rr.Scalars(float(value)))
 
     def close(self) -> None:
+        if self._views:
+            self.rec.send_blueprint(rrb.Blueprint(rrb.Tabs(*self._views, active_tab=self._active),
+                                                  rrb.TimePanel(timeline="search", state="expanded"),
+                                                  rrb.BlueprintPanel(state="collapsed"),
+                                                  rrb.SelectionPanel(state="collapsed")))
         self.rec.flush()
         self.rec.disconnect()
 

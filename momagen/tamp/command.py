@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from momagen.io.demos import StepRecorder
+from momagen.io.demos import Demo, StepRecorder
 from momagen.planning import motion
 from momagen.planning.collision import CollisionWorld
 from momagen.sim_backends import SimBackend
@@ -58,6 +58,9 @@ class Commander:
                                          if not g.endswith("gripper")])
         self.nav_steps: list[tuple[int, int, str]] = []  # (start, end, target object) per drive
         self.marks: list[Marks] = []
+        self.keep_failed = False
+        self.longest_failed: Demo | None = None
+        """With ``keep_failed``: the longest execution that was backed out of (or the attempt ended in)."""
 
     def start(self) -> None:
         """Load the scene and start recording: the robot where the scene puts it, nothing commanded yet."""
@@ -134,8 +137,15 @@ class Commander:
         return Snapshot(self.backend.save_state(), len(self.steps), self.q_cmd.copy(), list(self.grippers),
                         list(self.nav_steps), list(self.marks), copy.deepcopy(self.checker))
 
+    def keep_if_longest(self) -> None:
+        """With ``keep_failed``, remember what has been executed (a failed run) when it is the longest yet."""
+        longest = self.longest_failed.num_steps if self.longest_failed is not None else 0
+        if self.keep_failed and len(self.steps) > longest:
+            self.longest_failed = self.steps.finish(success=False)
+
     def restore(self, snap: Snapshot) -> None:
         """Back to ``snap``: simulator state, recorded steps, commands, marks and checker, then the planning world."""
+        self.keep_if_longest()
         self.backend.restore_state(snap.sim)
         self.steps.truncate(snap.steps)
         self.q_cmd, self.grippers = snap.q_cmd, snap.grippers

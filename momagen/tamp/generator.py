@@ -32,6 +32,7 @@ from momagen.tamp.constraints import TaskSuccess, VisibilityManipulating
 from momagen.tamp.manipulation import Manipulator
 from momagen.tamp.methods import Method
 from momagen.tamp.navigation import Navigator
+from momagen.tamp.search_log import SearchLog
 from momagen.tamp.tree import BudgetExceeded, SearchTree
 from momagen.taskspec.task import TaskSpec
 from momagen.world.scene import SceneSpec
@@ -63,6 +64,8 @@ class AttemptResult:
     marks: list[dict[str, tuple[int, int, int]]] = field(default_factory=list)  # per phase: side -> (start, mp_end, end)
     tree: dict = field(default_factory=dict)
     failure_phase: int | None = None  # phase index of the reported failure (== number of phases: at the end)
+    tally: dict = field(default_factory=dict)  # the attempt's failures counted by cause (SearchTree.tally)
+    failed_run: Demo | None = None  # with keep_failed: the longest execution of a failed attempt
 
 
 class Attempt:
@@ -70,17 +73,20 @@ class Attempt:
 
     def __init__(self, task: TaskSpec, source_demo: Demo, phases: tuple[source.PhaseSegments, ...], scene: SceneSpec,
                  backend: SimBackend, kin: Kinematics, method: Method, config: GenerationConfig, rng: np.random.Generator,
-                 recorder=None, entity: str = "attempt") -> None:
-        self.phases, self.method, self.config = phases, method, config
-        self.tree = SearchTree(config.max_nodes_per_attempt, config.max_seconds_per_attempt, recorder, entity)
+                 log: SearchLog | None = None, keep_failed: bool = False) -> None:
+        self.phases, self.method, self.config, self.log = phases, method, config, log
+        self.tree = SearchTree(config.max_nodes_per_attempt, config.max_seconds_per_attempt, log)
         self.cmd = Commander(task, scene, backend, config, rng, self.tree)
+        self.cmd.keep_failed = keep_failed
         self.source = source.SourceMotion.of(source_demo, phases, self.cmd.base_idx)
-        self.navigator = Navigator(self.cmd, kin, method, self.source, recorder, entity)
+        self.navigator = Navigator(self.cmd, kin, method, self.source, log)
         self.arms = Manipulator(self.cmd, kin, method, self.source)
         self.visibility = VisibilityManipulating(config.visibility_threshold)
 
     def start(self) -> None:
-        """Load the scene and start recording (see :meth:`.Commander.start`)."""
+        """Load the scene and start recording (see :meth:`.Commander.start`); the log gets the scene."""
+        if self.log is not None:
+            self.log.begin()
         self.cmd.start()
 
     def run(self) -> AttemptResult:
@@ -94,11 +100,15 @@ class Attempt:
             ok = False
         cmd = self.cmd
         demo = cmd.steps.finish(success=True) if ok else None
+        if not ok:
+            cmd.keep_if_longest()
         failure = self.tree.failure
-        return AttemptResult(ok, None if ok else (failure.kind if failure else "timeout"),
-                             "" if ok else (failure.reason if failure else "no candidate"), demo, len(cmd.steps),
-                             dict(self.tree.seconds), list(cmd.nav_steps), list(cmd.marks), self.tree.summary(),
-                             None if ok or failure is None else failure.phase)
+        kind = None if ok else (failure.kind if failure else "timeout")
+        reason = "" if ok else (failure.reason if failure else "no candidate")
+        phase = None if ok or failure is None else failure.phase
+        tally = self.tree.tally(cmd.scene.names)
+        return AttemptResult(ok, kind, reason, demo, len(cmd.steps), dict(self.tree.seconds), list(cmd.nav_steps),
+                             list(cmd.marks), self.tree.summary(), phase, tally, None if ok else cmd.longest_failed)
 
     # ------------------------------------------------------------------ the search over phases
     def solve_phase(self, i: int, parent: int) -> bool:
@@ -106,12 +116,14 @@ class Attempt:
         cmd = self.cmd
         if i == len(self.phases):
             verdict = TaskSuccess().check(cmd.checker.success(), cmd.checker.reason())
+            self.tree.add(parent, "task_success", {}, "ok" if verdict else "fail", verdict.reason, q=cmd.q_cmd)
             if not verdict:
                 self.tree.fail("task_not_satisfied", i, verdict.reason, len(cmd.steps))
             return verdict.ok
         phase = self.phases[i]
         ok, reason = contact.held_objects_ok(cmd.backend, phase)
         if not ok:
+            self.tree.add(parent, "held_objects", {"phase": i}, "fail", reason, q=cmd.q_cmd)
             self.tree.fail("held_object_lost", i, reason, len(cmd.steps))
             return False
         cmd.sync_world()
@@ -122,9 +134,11 @@ class Attempt:
                 break
             snap = cmd.snapshot()
             if self.execute(i, plan) and self.solve_phase(i + 1, plan.node):
+                self.tree.set_outcome(node, "ok", log=False)
                 return True
             executed += len(cmd.steps) > snap.steps  # a plan that failed before simulating is free
             cmd.restore(snap)
+        self.tree.set_outcome(node, "fail", "no plan of this phase led to success", log=False)
         return False
 
     def execute(self, i: int, plan: PhasePlan) -> bool:
@@ -145,6 +159,8 @@ class Attempt:
             return
         look_object = phase.look_object
         look_point = self.navigator.look_point(look_object, targets)
+        if self.log is not None:
+            self.log.set_target(look_point)
         side_targets = {s: [t[0]] + list(t[source.subsample_indices(len(t), self.config.contact_subsample)])
                         for s, t in targets.items()}
         if self.method.base == "replay":
@@ -163,7 +179,7 @@ class Attempt:
             frac = self.navigator.visible_fraction(cmd.q_cmd, look_object)  # arms as they are now: the arrival pose
             verdict = self.visibility.check(frac) if self.method.has("visibility_manipulating") and look_object else None
             node = self.tree.add(parent, "gate", {"visible": frac}, "ok" if verdict is None or verdict else "fail",
-                                 "" if verdict is None or verdict else verdict.reason)
+                                 "" if verdict is None or verdict else verdict.reason, q=stay_q)
             if verdict is None or verdict:
                 yield PhasePlan(None, cmd.q_cmd.copy(), stay_q, node, frac)
         if look_object is None:  # coordinated motion in the robot frame: the base does not move
@@ -180,26 +196,31 @@ class Attempt:
         flat_targets = [(s, T) for s, ts in side_targets.items() for T in ts]
         yielded, last_reason = 0, "no torso pose aims the eyes at the target"
         candidates = self.navigator.stances(i, flat_targets, look_point, look_object)
+        if self.log is not None:
+            self.log.set_candidates(self.tree, parent, candidates)
         if not candidates:
             self.tree.fail("base_sampling", i, f"all {cfg.base_candidates} base candidates rejected "
                                                f"({dict(self.tree.rejections)})", len(cmd.steps))
             return
         hold_vis = self.method.has("visibility_manipulating")
         for cand in candidates:
-            bnode = self.tree.add(parent, "base", {"xyyaw": [cand.x, cand.y, cand.yaw], "score": float(cand.score)})
             # Seed: the source's torso and arms at its pregrasp (human-like). An arm that only holds
             # its object takes the source's configuration too (the arm path moves it there): where the
             # operator carried a plate is where it does not hit the shelf.
             q_base = self.source.pregrasp_q(i).copy()
             q_base[cmd.base_idx] = [cand.x, cand.y, cand.yaw]
+            bnode = self.tree.add(parent, "base", {"xyyaw": [cand.x, cand.y, cand.yaw], "score": float(cand.score)},
+                                  q=q_base)
             arms = self.arms.ik_candidates(i, q_base, side_targets, with_torso=True, n_seeds=cfg.arm_ik_candidates,
                                            hold=self.arms.holding_poses(i, q_base))
+            from_here = False
             for q_pre in arms:
                 if isinstance(q_pre, samplers.Rejection):
-                    self.tree.add(bnode, "arm_ik", {}, "fail", q_pre.reason)
+                    self.fail_node(bnode, "base_ik", q_pre)
                     last_reason = q_pre.reason
                     continue
-                anode = self.tree.add(bnode, "arm_ik", {"torso": [float(v) for v in q_pre[cmd.torso_idx]]})
+                anode = self.tree.add(bnode, "base_ik", {"torso": [float(v) for v in q_pre[cmd.torso_idx]]}, "ok",
+                                      q=q_pre)
                 # The eyes at the arrival pose (new base, arms as they will arrive): the pregrasp's
                 # torso if the target is in view from there, else torsos that aim the eyes at it.
                 for q_arrive in self.navigator.arrival_candidates(i, q_pre, look_point):
@@ -208,13 +229,18 @@ class Attempt:
                     tnode = self.tree.add(anode, "torso", {"visible": frac, "torso": [float(v) for v in
                                                                                         q_arrive[cmd.torso_idx]]},
                                           "ok" if verdict is None or verdict else "fail",
-                                          "" if verdict is None or verdict else verdict.reason)
+                                          "" if verdict is None or verdict else verdict.reason, q=q_arrive)
                     if verdict is not None and not verdict:
                         last_reason = verdict.reason
                         continue
                     yielded += 1
+                    if not from_here:
+                        from_here = True
+                        self.tree.set_outcome(bnode, "ok", log=False)
                     yield PhasePlan((cand.x, cand.y, cand.yaw), q_arrive, q_pre, tnode, frac)
                     break
+            if not from_here:
+                self.tree.set_outcome(bnode, "fail", last_reason, log=False)
         if yielded == 0:
             self.tree.fail("base_ik", i, f"no arm IK with the target in view from {len(candidates)} ranked base poses "
                                          f"(last: {last_reason})", len(cmd.steps))
@@ -229,7 +255,7 @@ class Attempt:
         rows = np.repeat(cmd.q_cmd[None], end - phase.start_step + 1, axis=0)
         rows[:, body] = self.source.q[phase.start_step:end + 1][:, body]
         xyyaw = tuple(float(v) for v in rows[-1, cmd.base_idx])
-        node = self.tree.add(parent, "base_replay", {"steps": int(len(rows) - 1), "xyyaw": list(xyyaw)})
+        node = self.tree.add(parent, "base_replay", {"steps": int(len(rows) - 1), "xyyaw": list(xyyaw)}, "ok", q=rows[-1])
         if self.method.approach == "interpolate":
             yield PhasePlan(xyyaw, rows[-1].copy(), None, node, replay=rows)
             return
@@ -237,10 +263,16 @@ class Attempt:
         last_reason, found = "no IK candidate", False
         for q_pre in arms:
             if isinstance(q_pre, samplers.Rejection):
-                self.tree.add(node, "arm_ik", {}, "fail", q_pre.reason)
+                self.fail_node(node, "arm_ik", q_pre)
                 last_reason = q_pre.reason
                 continue
             found = True
-            yield PhasePlan(xyyaw, rows[-1].copy(), q_pre, self.tree.add(node, "arm_ik", {}), replay=rows)
+            yield PhasePlan(xyyaw, rows[-1].copy(), q_pre, self.tree.add(node, "arm_ik", {}, "ok", q=q_pre), replay=rows)
         if not found:
             self.tree.fail("arm_ik", i, f"no arm IK from the replayed source base ({last_reason})", len(cmd.steps))
+
+    def fail_node(self, parent: int, kind: str, rejection: samplers.Rejection) -> int:
+        """A failed IK candidate as a node: the rejection's reason, stage (the cause), colliding pairs and
+        the configuration it reached."""
+        return self.tree.add(parent, kind, {}, "fail", rejection.reason, q=rejection.values.get("q"),
+                             cause=rejection.stage, pairs=tuple(rejection.values.get("pairs", ())))

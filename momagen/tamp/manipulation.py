@@ -80,7 +80,7 @@ class Manipulator:
         marks: dict[str, tuple[int, int, int]] = {}
         exec_node = self.tree.add(node, "execute", {"phase": i, "arms": acting, "together": together})
         for sides in groups:
-            if not self.approach(i, q_pregrasp, node, sides, len(groups) > 1):
+            if not self.approach(i, q_pregrasp, node, sides, len(groups) > 1, exec_node):
                 return False
             start = len(cmd.steps)
             if not self.contact(i, phase, sides, exec_node):
@@ -89,24 +89,34 @@ class Manipulator:
         end = len(cmd.steps)
         cmd.marks.append(marks | {s: (phase_start, end, end) for s, seg in phase.arms.items()
                                   if seg is not None and s not in marks})
+        self.tree.set_outcome(exec_node, "ok", f"contact replayed, {end - phase_start} steps in the phase")
         if self.method.has("retraction"):
             self.retract(phase, exec_node)
         return True
 
-    def approach(self, i: int, q_pregrasp: np.ndarray | None, node: int, sides: list[str], alone: bool) -> bool:
+    def approach(self, i: int, q_pregrasp: np.ndarray | None, node: int, sides: list[str], alone: bool,
+                 exec_node: int) -> bool:
         """Bring the arms in ``sides`` to their first contact pose: a planned joint path to the
-        pregrasp IK ``q_pregrasp``, or (None) a straight task-space line tracked by differential IK."""
+        pregrasp IK ``q_pregrasp`` (an ``arm_plan`` node under ``node``), or (None) a straight
+        task-space line tracked by differential IK (its failure fails ``exec_node``)."""
         if not sides:
             return True
         if q_pregrasp is None:
-            return self.interpolate_arms(i, sides)
+            ok = self.interpolate_arms(i, sides)
+            if not ok:
+                self.tree.set_outcome(exec_node, "fail", self.tree.failure.reason if self.tree.failure else "",
+                                      cause="interpolation")
+            return ok
         q_goal = q_pregrasp
         if alone:  # single-arm treatment: only this arm moves now; the other keeps its joints
             q_goal = self.cmd.q_cmd.copy()
             for s in sides:
                 idx = self.spec.group_indices(f"{s}_arm")
                 q_goal[idx] = q_pregrasp[idx]
-        return self.move_arms(i, q_goal, node)
+        ok = self.move_arms(i, q_goal, node)
+        if not ok:  # the arm_plan node says why
+            self.tree.set_outcome(exec_node, "fail", "no approach to the first contact pose", log=False)
+        return ok
 
     def interpolate_arms(self, i: int, sides: list[str]) -> bool:
         """DexMimicGen's approach: from each arm's eef straight to its first contact pose (nothing
@@ -134,12 +144,16 @@ class Manipulator:
             return True
         verdict = self.kinematic.check(self.spec, q_goal, moving)
         if not verdict:
+            self.tree.add(parent, "arm_plan", {"joints": int(moving.size)}, "fail", verdict.reason, q=q_goal,
+                          cause="arm_other")
             self.tree.fail("arm_other", i, verdict.reason, len(cmd.steps))
             return False
-        node = self.tree.add(parent, "arm_plan", {"joints": int(moving.size)})
+        node = self.tree.add(parent, "arm_plan", {"joints": int(moving.size)}, q=q_goal)
         result = cmd.follow_joint_path(q_goal, moving)
-        if not result.success:
-            self.tree.set_outcome(node, "fail", result.reason)
+        if result.success:
+            self.tree.set_outcome(node, "ok", result.reason)
+        else:
+            self.tree.set_outcome(node, "fail", result.reason, cause=result.failure or "arm_plan")
             self.tree.fail(result.failure or "arm_plan", i, result.reason, len(cmd.steps))
         return result.success
 
@@ -152,6 +166,7 @@ class Manipulator:
         if self.method.has("bimanual_timing"):
             verdict = self.timing.check({s: len(cmd.steps) for s in targets})
             if not verdict:
+                self.tree.set_outcome(node, "fail", verdict.reason, cause="bimanual_timing")
                 self.tree.fail("execution", i, verdict.reason, len(cmd.steps))
                 return False
         grippers = {s: phase.arms[s].gripper_cmd for s in targets}
@@ -174,4 +189,5 @@ class Manipulator:
                                 self.q_arm_mp_start, cmd.send, world=cmd.world, grippers=cmd.gripper_map(),
                                 rng=cmd.rng, speed=self.config.arm_speed)
             cmd.q_cmd = r.q_cmd_final
-            self.tree.add(node, "retract", {"side": side, "type": seg.retract_type}, "ok" if r.success else "fail", r.reason)
+            self.tree.add(node, "retract", {"side": side, "type": seg.retract_type}, "ok" if r.success else "fail", r.reason,
+                          q=cmd.q_cmd)

@@ -22,6 +22,7 @@ from momagen.planning.kinematics import Kinematics
 from momagen.tamp import routes, samplers, visibility
 from momagen.tamp.command import Commander
 from momagen.tamp.methods import Method
+from momagen.tamp.search_log import SearchLog
 from momagen.tamp.source import SourceMotion, effective_reference, reference_pose
 from momagen.taskspec.task import ROBOT_FRAME
 from momagen.world.geometry import T_from_xyyaw, T_inv, wrap_angle
@@ -35,12 +36,12 @@ class Navigator:
     """Stances, arrival poses and drives of one attempt, moving the robot through ``cmd``."""
 
     def __init__(self, cmd: Commander, kin: Kinematics, method: Method, source: SourceMotion,
-                 recorder=None, entity: str = "attempt") -> None:
+                 log: SearchLog | None = None) -> None:
         self.cmd, self.kin, self.method, self.source = cmd, kin, method, source
         self.spec, self.backend, self.scene, self.config = cmd.spec, cmd.backend, cmd.scene, cmd.config
         self.tree, self.rng = cmd.tree, cmd.rng
         self.base_idx, self.torso_idx = cmd.base_idx, cmd.torso_idx
-        self.recorder, self.entity = recorder, entity
+        self.log = log
         self.grids: dict[tuple, routes.SightGrid] = {}
 
     # ------------------------------------------------------------------ where to stand
@@ -82,11 +83,7 @@ class Navigator:
                 candidates.append(c)
                 if len(candidates) >= cfg.base_ik_top_k:
                     break
-        candidates = self.source_relative_bases(i) + candidates
-        if self.recorder is not None and candidates:
-            self.recorder.log_points(f"{self.entity}/phase{i}/candidate_bases",
-                                     np.array([[c.x, c.y, 0.02] for c in candidates]), radius=0.03)
-        return candidates
+        return self.source_relative_bases(i) + candidates
 
     def source_relative_bases(self, i: int) -> list[samplers.BaseCandidate]:
         """Where the source stood relative to the phase's object, moved with the object (and a few
@@ -161,7 +158,7 @@ class Navigator:
         look_object = self.source.phases[i].look_object
         gaze = self.method.has("visibility_navigating") and look_object is not None
         point = self.look_point(look_object, {}) if gaze else None
-        node = self.tree.add(node, "base_plan", {"goal": list(goal_xyyaw)})
+        node = self.tree.add(node, "base_plan", {"goal": list(goal_xyyaw)}, q=q_arrive)
         is_valid = self.to_driving_pose(i, goal_xyyaw, q_arrive, node)
         start = tuple(float(v) for v in cmd.q_cmd[self.base_idx])
         with self.tree.timed("base_planning"):
@@ -175,9 +172,8 @@ class Navigator:
         if gaze:  # keep the target in sight where that is cheaper
             with self.tree.timed("base_planning"):
                 base_path = self.sighted_path(i, node, base_path, point, look_object, is_valid)
-        if self.recorder is not None:
-            self.recorder.log_path(f"{self.entity}/phase{i}/base_path",
-                                   np.column_stack([base_path[:, :2], np.full(len(base_path), 0.02)]))
+        if self.log is not None:
+            self.log.base_path(i, base_path)
         if gaze:  # face the target while driving where that stays collision free
             with self.tree.timed("base_planning"):
                 base_path = visibility.face_target_path(base_path, point[:2], is_valid)
@@ -190,6 +186,7 @@ class Navigator:
         q_settled[self.torso_idx] = q_arrive[self.torso_idx]
         cmd.send_q(motion.time_parametrize(np.stack([cmd.q_cmd, q_settled]), self.spec.velocity_limits(),
                                            self.backend.control_dt, cfg.arm_speed)[1:])
+        self.tree.set_outcome(node, "ok", f"drove {len(qs)} steps")
         return True
 
     def replay_drive(self, i: int, replay: np.ndarray) -> None:
@@ -335,7 +332,7 @@ class Navigator:
         if after[0] + w * after[1] >= before[0] + w * before[1]:
             self.tree.add(node, "base_route", values, "kept", "the planned path costs no more")
             return path
-        self.tree.add(node, "base_route", values)
+        self.tree.add(node, "base_route", values, "ok")
         return new
 
     def sight_grid(self, i: int, obj: str, point: np.ndarray) -> routes.SightGrid:

@@ -357,12 +357,18 @@ def _pregrasp(kin: Kinematics, world: CollisionWorld, poses: dict[str, np.ndarra
     result, failed = _solve(kin, [s for s in kin.spec.arms if s in poses], poses, seed, rng, with_torso, options)
     if failed:
         return Rejection("arm_ik", f"pregrasp of the {failed} arm: {result.reason}",
-                         {"seed": i, "pos_err_m": result.pos_err_m, "rot_err_rad": result.rot_err_rad})
+                         {"seed": i, "pos_err_m": result.pos_err_m, "rot_err_rad": result.rot_err_rad, "q": result.q})
     report = world.check(result.q)
     if report.in_collision:
         pairs = report.self_pairs + report.scene_pairs + report.attached_pairs
-        return Rejection("arm_collision", f"pregrasp configuration collides: {pairs[:4]}", {"seed": i, "pairs": pairs})
+        return Rejection("arm_collision", f"pregrasp configuration collides: {pair_list(pairs)}",
+                         {"seed": i, "pairs": pairs, "q": result.q})
     return result.q
+
+
+def pair_list(pairs: Sequence[tuple[str, str]]) -> str:
+    """Every colliding pair, ``a × b`` comma separated (the log names all of them, not a few)."""
+    return ", ".join(f"{a} × {b}" for a, b in pairs)
 
 
 def _contact_pairs(world: CollisionWorld, sides: list[str], target_object: str) -> set[frozenset[str]]:
@@ -434,7 +440,7 @@ def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, sid
             result, failed = _solve(kin, list(poses), poses, q_k, rng, False, chain)
             if failed:
                 failure = Rejection("contact_ik", f"contact pose {k} of the {failed} arm: {result.reason}",
-                                    {"seed": i, "contact": k, "pos_err_m": result.pos_err_m})
+                                    {"seed": i, "contact": k, "pos_err_m": result.pos_err_m, "q": result.q})
                 break
             q_k = result.q
             if target_object is not None:
@@ -442,8 +448,8 @@ def arm_ik_candidates(kin: Kinematics, world: CollisionWorld, q: np.ndarray, sid
                 pairs = [p for p in report.self_pairs + report.scene_pairs + report.attached_pairs
                          if frozenset(p) not in allowed]
                 if pairs:
-                    failure = Rejection("contact_collision", f"contact pose {k} collides: {pairs[:4]}",
-                                        {"seed": i, "contact": k, "pairs": tuple(pairs)})
+                    failure = Rejection("contact_collision", f"contact pose {k} collides: {pair_list(pairs)}",
+                                        {"seed": i, "contact": k, "pairs": tuple(pairs), "q": q_k})
                     break
         if failure is not None:
             yield failure

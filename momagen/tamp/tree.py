@@ -2,16 +2,19 @@
 
 The search composes samplers; this is the one place that owns budgets, statistics and logging, so
 samplers stay plain generators. Nodes live in a networkx ``DiGraph`` (kept per attempt): each has a
-``kind`` (phase, base, torso, arm_ik, base_plan, arm_plan, execute, ...), the sampled ``values``, an
-``outcome`` (ok / fail / pruned) and a ``reason``. A recorder (rerun) gets every node on the
-``search`` timeline.
+``kind`` (phase, gate, base, base_ik, torso, arm_ik, base_plan, arm_plan, execute, ...), the sampled
+``values``, an ``outcome`` (``tried`` while it is being tried, then ``ok``, ``fail`` or ``kept``), a
+``reason``, a ``cause`` when it failed (a rejection stage such as ``arm_collision``, else its kind)
+with the colliding ``pairs``, the configuration ``q`` it puts the robot in (or None), and the
+``phase`` and base candidate ``cand`` (its rank in the phase, None outside a candidate) it belongs
+to. A :class:`~.search_log.SearchLog` (rerun) gets every node as it is added and every outcome.
 """
 
 from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,6 +24,17 @@ import networkx as nx
 COMPONENTS = ("base_sampling", "base_planning", "arm_ik", "arm_planning", "simulation", "other")
 FAILURES = ("base_sampling", "base_ik", "base_plan", "arm_ik", "arm_plan", "arm_other", "execution",
             "held_object_lost", "task_not_satisfied", "timeout")
+
+
+CAUSE_LABELS = {
+    "arm_ik": "IK residual", "arm_collision": "collision", "contact_ik": "contact pose IK",
+    "contact_collision": "contact pose collision", "torso": "target hidden", "gate": "target hidden",
+    "base_plan": "no base path", "arm_plan": "no arm path", "arm_other": "arm start or goal invalid",
+    "drive_pose": "no path to the driving pose", "execute": "contact replay", "retract": "retraction",
+    "bimanual_timing": "bimanual timing", "task_success": "task not satisfied", "held_objects": "held object lost",
+    "interpolation": "task-space approach off its line",
+}
+"""Tally labels of failure causes (a rejection stage of :mod:`.samplers`, else the failing node's kind)."""
 
 
 class BudgetExceeded(Exception):
@@ -41,8 +55,7 @@ class Failure:
 class SearchTree:
     max_nodes: int
     max_seconds: float
-    recorder: Any = None  # momagen.io.rerun_log.Recorder or None
-    entity: str = "attempt"
+    log: Any = None  # momagen.tamp.search_log.SearchLog or None
     graph: nx.DiGraph = field(default_factory=nx.DiGraph)
     seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
     rejections: Counter = field(default_factory=Counter)
@@ -50,33 +63,47 @@ class SearchTree:
     started: float = field(default_factory=time.perf_counter)
 
     def __post_init__(self) -> None:
-        self.graph.add_node(0, kind="root", values={}, outcome="ok", reason="", t=0.0)
+        self.graph.add_node(0, kind="root", values={}, outcome="ok", reason="", t=0.0, phase=None, cand=None, q=None,
+                            cause=None, pairs=(), logged=False, id=0)
 
     @property
     def elapsed_s(self) -> float:
         return time.perf_counter() - self.started
 
-    def add(self, parent: int, kind: str, values: dict[str, Any] | None = None, outcome: str = "ok",
-            reason: str = "") -> int:
-        """A new node under ``parent``; raises :class:`BudgetExceeded` past the budgets."""
+    def add(self, parent: int, kind: str, values: dict[str, Any] | None = None, outcome: str = "tried",
+            reason: str = "", *, q: Any = None, cause: str | None = None, pairs: tuple = ()) -> int:
+        """A new node under ``parent``; raises :class:`BudgetExceeded` past the budgets. A node whose
+        outcome is not known yet is ``tried``; :meth:`set_outcome` decides it later."""
         node = self.graph.number_of_nodes()
-        self.graph.add_node(node, kind=kind, values=values or {}, outcome=outcome, reason=reason, t=self.elapsed_s)
+        up = self.graph.nodes[parent]
+        phase = (values or {}).get("phase", up["phase"])
+        cand = sum(1 for c in self.graph.successors(parent) if self.graph.nodes[c]["kind"] == "base") \
+            if kind == "base" else up["cand"]
+        self.graph.add_node(node, kind=kind, values=values or {}, outcome=outcome, reason=reason, t=self.elapsed_s,
+                            phase=phase, cand=cand, q=None if q is None else q.copy(),
+                            cause=(cause or kind) if outcome == "fail" else None, pairs=tuple(pairs), logged=True,
+                            id=node)
         self.graph.add_edge(parent, node)
-        if self.recorder is not None:
-            self.recorder.set_time("search", node)
-            text = f"{kind} [{outcome}] {reason} {_short(values)}".strip()
-            self.recorder.log_text(f"{self.entity}/search", text, level="INFO" if outcome == "ok" else "WARN")
+        if self.log is not None:
+            self.log.node(self, node)
         if node > self.max_nodes:
             raise BudgetExceeded(f"node budget of {self.max_nodes} exhausted")
         if self.elapsed_s > self.max_seconds:
             raise BudgetExceeded(f"time budget of {self.max_seconds:.0f} s exhausted")
         return node
 
-    def set_outcome(self, node: int, outcome: str, reason: str = "") -> None:
-        self.graph.nodes[node].update(outcome=outcome, reason=reason)
-        if self.recorder is not None and outcome != "ok":
-            self.recorder.log_text(f"{self.entity}/search", f"{self.graph.nodes[node]['kind']} [{outcome}] {reason}",
-                                   level="WARN")
+    def set_outcome(self, node: int, outcome: str, reason: str = "", *, cause: str | None = None, log: bool = True) -> None:
+        """Decide a ``tried`` node; ``log`` False keeps it off the text log (base candidates and
+        phases, whose failures are their children's)."""
+        data = self.graph.nodes[node]
+        data.update(outcome=outcome, reason=reason, cause=(cause or data["kind"]) if outcome == "fail" else None,
+                    logged=log)
+        if self.log is not None:
+            self.log.outcome(self, node, logged=log)
+
+    def failed_leaves(self) -> list[int]:
+        """The nodes that failed on their own (every ``fail`` line of the log), in order."""
+        return [n for n, d in self.graph.nodes(data=True) if d["outcome"] == "fail" and d["logged"]]
 
     def fail(self, kind: str, phase: int, reason: str, step: int = 0) -> None:
         """Remember a failure; the attempt reports the one reached furthest into the task."""
@@ -91,21 +118,38 @@ class SearchTree:
         finally:
             self.seconds[component] += time.perf_counter() - t0
 
+    def tally(self, scene_bodies: Iterable[str]) -> dict[str, Any]:
+        """What the attempt's failures were, counted: ``failures`` (the number of ``fail`` lines),
+        ``causes`` (label -> count, most frequent first, labels from :data:`CAUSE_LABELS`),
+        ``bodies`` (scene body -> how many failures it collided in) and ``bodies_by_cause``."""
+        names = set(scene_bodies)
+        causes: Counter = Counter()
+        bodies: Counter = Counter()
+        where: dict[str, Counter] = {}
+        for d in (self.graph.nodes[n] for n in self.failed_leaves()):
+            label = CAUSE_LABELS.get(d["cause"], d["cause"])
+            causes[label] += 1
+            hit = list(dict.fromkeys(x for p in d["pairs"] for x in p if x in names))
+            bodies.update(hit)
+            where.setdefault(label, Counter()).update(hit)
+        return {"failures": sum(causes.values()), "causes": dict(causes.most_common()),
+                "bodies": dict(bodies.most_common()),
+                "bodies_by_cause": {c: dict(w.most_common()) for c, w in where.items() if w}}
+
     def summary(self) -> dict[str, Any]:
         kinds = Counter(d["kind"] for _, d in self.graph.nodes(data=True))
         return {"nodes": self.graph.number_of_nodes(), "by_kind": dict(kinds), "rejections": dict(self.rejections),
                 "seconds": {k: round(v, 4) for k, v in self.seconds.items()}}
 
 
-def _short(values: dict[str, Any] | None) -> str:
-    if not values:
-        return ""
+def tally_text(tally: dict[str, Any], most: int = 4) -> str:
+    """``88 failures: 61 collision (dining_table, clutter_0, ...), 25 IK residual, 2 contact pose collision
+    (dining_table)``: a :meth:`SearchTree.tally` on one line, the bodies of each collision cause named."""
+    if not tally.get("failures"):
+        return "no failures"
     parts = []
-    for k, v in values.items():
-        if isinstance(v, float):
-            parts.append(f"{k}={v:.3f}")
-        elif isinstance(v, (list, tuple)) and v and all(isinstance(x, float) for x in v):
-            parts.append(f"{k}=[{', '.join(f'{x:.3f}' for x in v)}]")
-        else:
-            parts.append(f"{k}={v}")
-    return " ".join(parts)
+    for label, n in tally["causes"].items():
+        bodies = list(tally.get("bodies_by_cause", {}).get(label, {}))
+        where = f" ({', '.join(bodies[:most])}{', …' if len(bodies) > most else ''})" if bodies else ""
+        parts.append(f"{n} {label}{where}")
+    return f"{tally['failures']} failures: " + ", ".join(parts)
