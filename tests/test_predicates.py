@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from momagen.errors import SpecError
 from momagen.sim_backends import BackendConfig, make_backend
@@ -87,6 +88,7 @@ def test_validate_fills_defaults_and_converts_types():
 
 @pytest.mark.parametrize("raw, field, words", [
     ({"predicate": "hovering", "object": "cup"}, "success.predicate", ["dust_removed", "inside", "lifted", "stacked"]),
+    (yaml.safe_load("{predicate: on, object: cup}"), "success.predicate", ["boolean True", "quote it", "lifted"]),
     ("lifted", "success", ["predicate"]),
     ({"predicate": "lifted", "object": "cup"}, "success.height_m", ["required"]),
     ({"predicate": "lifted", "object": "cup", "height_m": 0.1, "speed": 2}, "success.speed", ["object", "height_m"]),

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from momagen.authoring.lint import lint_task
+from momagen.errors import SpecError
 from momagen.io.demos import load_demo
 from momagen.io.replay import replay_demo
 from momagen.taskspec.task import available_tasks, load_task
@@ -28,3 +32,14 @@ def test_source_demo_lints_clean_and_replays_identically(name):
     np.testing.assert_array_equal(first.final_q, second.final_q)
     for obj in first.final_object_poses:
         np.testing.assert_array_equal(first.final_object_poses[obj], second.final_object_poses[obj])
+
+
+def test_an_unknown_object_ref_lists_task_objects_and_furniture(tmp_path):
+    folder = tmp_path / "pick_cup"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "tasks" / "pick_cup", folder)
+    text = (folder / "task.yaml").read_text()
+    (folder / "task.yaml").write_text(text.replace("object_ref: cup", "object_ref: cupboard", 1))
+    with pytest.raises(SpecError) as err:
+        load_task(folder)
+    assert err.value.field == "annotation.phases[0].left.object_ref"
+    assert "a task object or furniture" in str(err.value) and "dining_table" in str(err.value)

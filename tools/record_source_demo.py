@@ -1,6 +1,6 @@
 """Record a task's source demo with the scripted operator (no human teleoperator is available here).
 
-    python tools/record_source_demo.py --task pick_cup [--seed 0] [--grasp-mode assisted]
+    python tools/record_source_demo.py --task pick_cup [--seed 0] [--grasp-mode assisted] [--script FILE]
     python tools/record_source_demo.py --all
 
 The demos shipped in ``tasks/<name>/source_demo.hdf5`` were made with this tool, not by a person:
@@ -8,9 +8,12 @@ The demos shipped in ``tasks/<name>/source_demo.hdf5`` were made with this tool,
 corrects, pauses before contact, and moves at varying speeds. Each task's script lives in
 ``tools/source_demos/<task>.py`` as ``record(op, task) -> list of phase step marks``.
 
-The tool writes the demo (robomimic layout, see :mod:`momagen.io.demos`), then rewrites the
-``annotation:`` block at the end of ``task.yaml`` with the recorded step indices (so the
-annotation and the demo always agree) and prints a summary. Users with a display record their
+The tool records into a temporary file next to the demo. Only when the task's success predicate
+holds at the end does it replace ``source_demo.hdf5`` with it and write the recorded step indices
+into ``task.yaml``'s annotation (only the ``mp_end_step`` / ``subtask_term_step`` fields, inserted
+where absent: :mod:`momagen.authoring.annotation`; comments and a ``sim:`` block stay), so the
+annotation and the demo always agree. A failed recording changes neither: it is kept as
+``source_demo.failed.hdf5`` for inspection and the tool exits 1. Users with a display record their
 own demos with ``tools/teleop.py`` into the same format and annotate them by hand.
 """
 
@@ -24,8 +27,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from momagen.authoring.annotation import with_recorded_steps
 from momagen.authoring.operator import Operator
 from momagen.cli import run
 from momagen.errors import MomagenError
@@ -41,8 +44,8 @@ SCRIPTS = Path(__file__).resolve().parent / "source_demos"
 REPO = Path(__file__).resolve().parents[1]
 
 
-def load_script(task: str):
-    path = SCRIPTS / f"{task}.py"
+def load_script(task: str, path: Path | None = None):
+    path = path or SCRIPTS / f"{task}.py"
     if not path.is_file():
         known = sorted(p.stem for p in SCRIPTS.glob("*.py"))
         raise MomagenError(f"no operator script for task '{task}' in {SCRIPTS} (scripts: {', '.join(known)})")
@@ -70,23 +73,9 @@ def phases_with_steps(task: TaskSpec, marks: list[dict[str, tuple[int, int]]]) -
     return tuple(out)
 
 
-def rewrite_annotation(task_yaml: Path, annotation: dict) -> None:
-    """Replace the ``annotation:`` block (the last top-level key of a task file) in place."""
-    lines = task_yaml.read_text().splitlines()
-    start = next(i for i, line in enumerate(lines) if line.startswith("annotation:"))
-    block = ["annotation:", "  phases:"]
-    for ph in annotation["phases"]:
-        block.append(f"    - type: {ph['type']}")
-        for side in ("left", "right"):
-            a = ph[side]
-            block.append(f"      {side}: " + ("null" if a is None else yaml.safe_dump(a, default_flow_style=True, sort_keys=False,
-                                                                                     width=1000).strip()))
-    task_yaml.write_text("\n".join(lines[:start] + block) + "\n")
-
-
-def record(task_name: str, seed: int, grasp_mode: str) -> dict:
+def record(task_name: str, seed: int, grasp_mode: str, script_path: Path | None = None) -> dict:
     task = load_task(task_name)
-    script = load_script(task.name)
+    script = load_script(task.name, script_path)
     config = task.backend_config(**GenerationConfig(grasp_mode=grasp_mode).backend_overrides())  # the generator's physics
     rng = np.random.default_rng(seed)
     with make_backend("pybullet", task.robot, config) as backend:
@@ -105,15 +94,23 @@ def record(task_name: str, seed: int, grasp_mode: str) -> dict:
         info = DatasetInfo(task=task.name, robot=task.robot.name, backend="pybullet", backend_config=config.to_dict(),
                            control_hz=config.control_hz, task_path=os.path.relpath(task.path, REPO),
                            method="scripted_operator", seed=seed, scene=scene_to_dict(task.scene))
-        with DemoWriter(task.source_demo, info) as writer:
+        recording = task.source_demo.with_name(task.source_demo.stem + ".recording.hdf5")
+        with DemoWriter(recording, info) as writer:
             writer.append(demo)
-    rewrite_annotation(task.path, annotation)
+    if success:  # only a good recording replaces the demo and its annotation steps
+        task_yaml = with_recorded_steps(task.path.read_text(), marks, task.path)
+        os.replace(recording, task.source_demo)
+        task.path.write_text(task_yaml)
+        written = task.source_demo
+    else:
+        written = task.source_demo.with_name(task.source_demo.stem + ".failed.hdf5")
+        os.replace(recording, written)
     base = demo.obs.base_pose
     moving = np.linalg.norm(np.diff(base[:, :2], axis=0), axis=1) / op.dt > 0.02
     summary = {"task": task.name, "success": success, "reason": checker.reason(), "steps": demo.num_steps,
                "duration_s": round(demo.num_steps * op.dt, 1), "base_motion_fraction": round(float(moving.mean()), 3),
                "base_travel_m": round(float(np.linalg.norm(np.diff(base[:, :2], axis=0), axis=1).sum()), 2),
-               "file": str(task.source_demo), "annotation": annotation}
+               "file": str(written), "annotation": annotation}
     return summary
 
 
@@ -123,13 +120,15 @@ def main() -> int:
     parser.add_argument("--all", action="store_true", help="record every task that has a script")
     parser.add_argument("--seed", type=int, default=0, help="seed of the operator's hesitations and noise")
     parser.add_argument("--grasp-mode", default="assisted", choices=["physical", "assisted"])
+    parser.add_argument("--script", type=Path, default=None,
+                        help="operator script (default tools/source_demos/<task>.py); see README, 'Operator scripts'")
     args = parser.parse_args()
     names = sorted(p.stem for p in SCRIPTS.glob("*.py")) if args.all else [args.task]
     if names == [None]:
         parser.error("give --task NAME or --all")
     failed = 0
     for name in names:
-        summary = record(name, args.seed, args.grasp_mode)
+        summary = record(name, args.seed, args.grasp_mode, args.script)
         print(json.dumps({k: v for k, v in summary.items() if k != "annotation"}))
         failed += not summary["success"]
     return 1 if failed else 0

@@ -118,6 +118,10 @@ def check_annotation(task: TaskSpec, num_steps: int | None, display: str) -> lis
                 add(f"{af}.attached_obj", f"'{arm.attached_obj}' is a static "
                                           f"{task.scene.body(arm.attached_obj).kind}; it cannot be held")
             mp, term = arm.mp_end_step, arm.subtask_term_step
+            if mp is None or term is None:
+                add(f"{af}.mp_end_step", "no recorded steps yet: record the source demo (tools/record_source_demo.py "
+                                         "writes mp_end_step and subtask_term_step)")
+                continue
             holds_ref = arm.attached_obj is not None and arm.attached_obj == arm.object_ref
             if mp > term:
                 add(f"{af}.mp_end_step", f"{mp} is after subtask_term_step {term}; the pregrasp comes before the end "
@@ -133,7 +137,8 @@ def check_annotation(task: TaskSpec, num_steps: int | None, display: str) -> lis
                 if num_steps is not None and value > num_steps:
                     add(f"{af}.{key}", f"{value} is beyond the source demo, which has {num_steps} steps (valid steps "
                                        f"0..{num_steps})")
-        prev_end = max(prev_end or 0, phase.end_step)
+        if phase.recorded:
+            prev_end = max(prev_end or 0, phase.end_step)
     return out
 
 
@@ -149,6 +154,8 @@ def _ranges(steps: list[int]) -> str:
 def check_grasps(task: TaskSpec, demo: Demo, display: str) -> list[Problem]:
     """Does each gripper hold what the annotation says, in the recorded held objects?"""
     out: list[Problem] = []
+    if not all(phase.recorded for phase in task.phases):
+        return out  # check_annotation reports the missing steps
     start = 0
     T = demo.num_steps
     for i, phase in enumerate(task.phases):

@@ -195,6 +195,10 @@ def segment_source(demo: Demo, task: TaskSpec) -> tuple[PhaseSegments, ...]:
     Raises :class:`SpecError` naming the demo file and the phase when the annotated steps do not fit
     the demo (``start <= mp_end_step <= subtask_term_step <= num_steps``) or a reference is unknown."""
     spec, T = task.robot, demo.num_steps
+    for i, phase in enumerate(task.phases):
+        if not phase.recorded:
+            raise SpecError(task.path, f"annotation.phases[{i}]", "has no recorded steps (mp_end_step, "
+                                                                  "subtask_term_step); record the source demo first")
     slices = spec.action_slices()
     out: list[PhaseSegments] = []
     start = 0

@@ -173,6 +173,10 @@ def validate_success(raw: Any, scene: SceneSpec, path: Path) -> dict[str, Any]:
         raise SpecError(path, fld, f"expected a mapping with 'predicate' (one of {', '.join(available_predicates())}), "
                                    f"got {raw!r}")
     name = raw["predicate"]
+    if isinstance(name, bool):  # YAML 1.1 reads unquoted on/off/yes/no/true/false as booleans
+        raise SpecError(path, f"{fld}.predicate", f"YAML read the predicate name as the boolean {name} (an unquoted "
+                                                  f"on/off/yes/no); quote it, e.g. predicate: 'on', and use one of "
+                                                  f"{', '.join(available_predicates())}")
     if name not in PREDICATES:
         raise SpecError(path, f"{fld}.predicate", f"unknown predicate {name!r}; valid predicates are: "
                                                   f"{', '.join(available_predicates())}")

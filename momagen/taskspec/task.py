@@ -30,7 +30,9 @@ Field reference (every field is checked; unknown fields are errors)::
           right: null                      # idle arm
 
 ``at`` is the object's offset (m) from the surface centre in the surface's frame; ``object_ref``
-is a task object or ``robot`` (the base frame, for coordinated motions).
+is a scene body (a task object or furniture, e.g. ``sink``) or ``robot`` (the base frame, for
+coordinated motions). The two step fields may be left out until the source demo is recorded
+(``tools/record_source_demo.py`` writes them); give both or neither.
 """
 
 from __future__ import annotations
@@ -73,8 +75,8 @@ class ArmSubtask:
 
     object_ref: str | None
     attached_obj: str | None
-    mp_end_step: int
-    subtask_term_step: int
+    mp_end_step: int | None  # None (both steps): not recorded yet
+    subtask_term_step: int | None
     retract_type: str
     symmetric_object: bool
 
@@ -89,8 +91,13 @@ class Phase:
         return tuple(s for s in SIDES if self.arms.get(s) is not None)
 
     @property
+    def recorded(self) -> bool:
+        """Whether every active arm has its step indices (a task is annotated before its first recording)."""
+        return all(a.mp_end_step is not None for a in self.arms.values() if a is not None)
+
+    @property
     def end_step(self) -> int:
-        return max(a.subtask_term_step for a in self.arms.values() if a is not None)
+        return max(a.subtask_term_step for a in self.arms.values() if a is not None)  # type: ignore[type-var]
 
 
 @dataclass(frozen=True)
@@ -243,14 +250,19 @@ def _parse_annotation(raw: Any, scene: SceneSpec, objects: tuple[str, ...], path
                 continue
             af = f"{fld}.{side}"
             a = _mapping(path, af, a, {"object_ref", "attached_obj", "mp_end_step", "subtask_term_step", "retract_type",
-                                       "symmetric_object"}, {"object_ref", "mp_end_step", "subtask_term_step"})
+                                       "symmetric_object"}, {"object_ref"})
+            if ("mp_end_step" in a) != ("subtask_term_step" in a):
+                missing = "subtask_term_step" if "mp_end_step" in a else "mp_end_step"
+                raise _fail(path, f"{af}.{missing}", "is missing: give both step fields, or neither before the first "
+                                                     "recording (tools/record_source_demo.py writes them)")
             for key in ("object_ref", "attached_obj"):
                 v = a.get(key)
                 if v is not None and v not in refs:
-                    raise _fail(path, f"{af}.{key}", f"'{v}' is not a scene object or '{ROBOT_FRAME}' "
-                                                     f"(task objects: {', '.join(objects)})")
+                    raise _fail(path, f"{af}.{key}", f"'{v}' is not a scene body (a task object or furniture) or "
+                                                     f"'{ROBOT_FRAME}' (task objects: {', '.join(objects)}; furniture: "
+                                                     f"{', '.join(n for n in scene.names if n not in objects)})")
             for key in ("mp_end_step", "subtask_term_step"):
-                if not isinstance(a[key], int) or isinstance(a[key], bool) or a[key] < 0:
+                if key in a and (not isinstance(a[key], int) or isinstance(a[key], bool) or a[key] < 0):
                     raise _fail(path, f"{af}.{key}", f"expected a step index >= 0, got {a[key]!r}")
             retract = a.get("retract_type", "no_retract")
             if retract not in RETRACT_TYPES:
@@ -258,7 +270,7 @@ def _parse_annotation(raw: Any, scene: SceneSpec, objects: tuple[str, ...], path
             sym = a.get("symmetric_object", False)
             if not isinstance(sym, bool):
                 raise _fail(path, f"{af}.symmetric_object", f"expected true or false, got {sym!r}")
-            arms[side] = ArmSubtask(a["object_ref"], a.get("attached_obj"), a["mp_end_step"], a["subtask_term_step"],
+            arms[side] = ArmSubtask(a["object_ref"], a.get("attached_obj"), a.get("mp_end_step"), a.get("subtask_term_step"),
                                     retract, sym)
         if not any(arms.values()):
             raise _fail(path, fld, "a phase needs at least one active arm")
