@@ -74,8 +74,8 @@ def _surface_pose(sim, ref: str) -> np.ndarray:
 
 # ------------------------------------------------------------------ validation
 
-def test_registry_lists_the_four_predicates():
-    assert {"lifted", "inside", "stacked", "dust_removed"} <= set(available_predicates())
+def test_registry_lists_the_five_predicates():
+    assert {"lifted", "inside", "stacked", "placed_on", "dust_removed"} <= set(available_predicates())
 
 
 def test_validate_fills_defaults_and_converts_types():
@@ -192,9 +192,8 @@ def test_lifted_needs_the_rise_and_no_support(backend):
         T[2, 3] += 0.5
         backend.set_object_pose("cup", T)
         _settle(backend, 1)
-        checker.update(backend)
-        assert checker.success(), checker.reason()
-        assert checker.first_success_step == 2
+        checker.update(backend)  # high enough and nothing under it, but falling, not held
+        assert not checker.success() and "no gripper holds it" in checker.reason()
 
 
 def test_inside_the_sink_basin(backend):
@@ -220,17 +219,44 @@ def test_stacked_plates(backend):
     with backend.state_saver():
         checker.reset(backend)
         assert not checker.success() and "plate_b" in checker.reason()
-        # Poses only: plate-on-plate contact is not stable in PyBullet yet (cylinder on cylinder), and the
-        # predicate reads nothing but poses.
         T = backend.object_pose("plate_c")
         for name in ("plate_b", "plate_a"):
             T = T @ T_from_xyz_rpy((0.01, 0.0, 0.032))
             backend.set_object_pose(name, T)
+        checker.update(backend)  # in place, but no contact yet: not resting on each other
+        assert not checker.success() and "not resting on" in checker.reason()
+        _settle(backend)
         checker.update(backend)
         assert checker.success(), checker.reason()
         backend.set_object_pose("plate_a", SCENE.body("plate_a").T_world_body)
         checker.update(backend)
         assert not checker.success() and "plate_a" in checker.reason()
+
+
+def test_placed_on_needs_upright_resting_released_and_still(backend):
+    checker = checker_from_spec(validate_success({"predicate": "placed_on", "object": "cup", "surface": "shelf/board2"},
+                                                 SCENE, PATH))
+    with backend.state_saver():
+        checker.reset(backend)
+        assert not checker.success() and "off the" in checker.reason()
+        board = _surface_pose(backend, "shelf/board2")
+        backend.set_object_pose("cup", board @ T_from_xyz_rpy((0.0, 0.0, 0.002)))
+        checker.update(backend)
+        assert not checker.success()  # not resting yet, nor still
+        _settle(backend, 5)
+        checker.update(backend)
+        assert not checker.success() and "still for" in checker.reason()
+        for _ in range(12):
+            _settle(backend, 1)
+            checker.update(backend)
+        assert checker.success(), checker.reason()
+        # The same cup on its side, on the same board: not placed.
+        side = board @ T_from_xyz_rpy((0.0, 0.0, 0.05), (math.pi / 2, 0.0, 0.0))
+        backend.set_object_pose("cup", side)
+        for _ in range(40):
+            _settle(backend, 1)
+            checker.update(backend)
+        assert not checker.success() and "tilted" in checker.reason()
 
 
 def test_dust_is_removed_by_the_bristles_only(backend):

@@ -29,6 +29,11 @@ def test_source_demo_lints_clean_and_replays_identically(name):
     demo = load_demo(task.source_demo)
     first, second = replay_demo(demo, task), replay_demo(demo, task)
     assert first.success and second.success, first.reason
+    # A place is judged once the hand has let go: at the first successful step no gripper holds what
+    # was placed (a plate still in the gripper is not stacked, a teacup still held is not inside).
+    placed = {"stacked": task.success.get("objects", [None])[1:], "inside": [task.success.get("object")]}
+    for obj in placed.get(task.success["predicate"], []):
+        assert obj not in demo.held_at(min(first.first_success_step, demo.num_steps)), (obj, first.first_success_step)
     np.testing.assert_array_equal(first.final_q, second.final_q)
     for obj in first.final_object_poses:
         np.testing.assert_array_equal(first.final_object_poses[obj], second.final_object_poses[obj])

@@ -5,8 +5,9 @@
 ``BEFORE`` and ``AFTER`` each hold one folder per run (``<run>/dataset.hdf5`` and ``<run>/stats.json``,
 as ``momagen.search --out`` writes them), made with the same commands and seeds. For every run it
 checks that the two datasets have the same groups and arrays (``numpy.array_equal``, bit for bit),
-the same attributes, and that the stats' ``attempt_log`` agree attempt by attempt (success, failure
-class, phase, reason, steps, visibility; the seconds are left out). ``--same-path`` names checkout
+the same attributes, and that the stats' ``attempt_log`` agree attempt by attempt on every field
+both have (success, failure class, phase, reason, steps, visibility; the seconds are left out, and a
+field only the newer run writes is not a difference). ``--same-path`` names checkout
 roots that may differ between the runs (datasets record the task's path). Prints one line per run
 and ``IDENTICAL`` or the differences; exits 1 when anything differs.
 """
@@ -54,10 +55,12 @@ def compare_run(a: Path, b: Path, roots: list[str]) -> tuple[list[str], str]:
         demos = len(fa["data"]) if "data" in fa else 0
     stats_a, stats_b = (json.loads((r / "stats.json").read_text()) for r in (a, b))
 
-    def log(stats: dict) -> list[dict]:
-        return [{k: v for k, v in e.items() if k != "seconds"} for e in stats["attempt_log"]]
+    def log(stats: dict, keys: set[str]) -> list[dict]:
+        return [{k: v for k, v in e.items() if k in keys} for e in stats["attempt_log"]]
 
-    for ea, eb in zip(log(stats_a), log(stats_b)):
+    # Keys one side added (a new field of the log) are not differences; every shared key must agree.
+    shared = ({k for e in stats_a["attempt_log"] for k in e} & {k for e in stats_b["attempt_log"] for k in e}) - {"seconds"}
+    for ea, eb in zip(log(stats_a, shared), log(stats_b, shared)):
         if ea != eb:
             diffs.append(f"attempt {ea['attempt']} differs: {ea} vs {eb}")
     if len(stats_a["attempt_log"]) != len(stats_b["attempt_log"]):

@@ -6,6 +6,7 @@ A task's ``success`` field names a predicate and gives its parameters::
     success: {predicate: lifted, object: cup, height_m: 0.10}
     success: {predicate: inside, object: teacup, container: sink/basin, depth_m: 0.22}
     success: {predicate: stacked, objects: [plate_c, plate_b, plate_a]}          # bottom first
+    success: {predicate: placed_on, object: cup, surface: shelf/board_1, upright_deg: 10}
     success: {predicate: dust_removed, object: frying_pan, tool: brush, count: 16, radius_m: 0.09,
               fraction: 0.8}
 
@@ -236,6 +237,28 @@ def _dynamic(scene: SceneSpec, name: str, path: Path, fld: str) -> None:
                                    "object")
 
 
+def _finger_contacts(backend: SimBackend, name: str) -> dict[str, set[str]]:
+    """Per arm, its finger links touching ``name`` (contacts of the last step)."""
+    spec = backend.robot
+    touching = {c.link_b for c in backend.contacts(body_a=name, body_b=spec.name) if c.distance <= TOUCH_M}
+    return {side: touching & set(arm.finger_links) for side, arm in spec.arms.items()}
+
+
+def _holders(backend: SimBackend, name: str) -> list[str]:
+    """The arms holding ``name``: every finger touching it, or (assisted grasps) attached to it."""
+    fingers = _finger_contacts(backend, name)
+    return [side for side, arm in backend.robot.arms.items()
+            if fingers[side] == set(arm.finger_links) or backend.held_object(side) == name]
+
+
+def _not_released(backend: SimBackend, name: str) -> str:
+    """Why ``name`` is not released (held, or a finger still on it), or "" when it is free of the hands."""
+    if holders := _holders(backend, name):
+        return f"{name} is still held by the {' and '.join(holders)} gripper"
+    touching = sorted(link for links in _finger_contacts(backend, name).values() for link in links)
+    return f"{', '.join(touching)} still touches {name}" if touching else ""
+
+
 def _supports(backend: SimBackend, name: str) -> list[str]:
     """Bodies other than the robot that hold ``name`` up from below (contacts of the last step)."""
     robot = backend.robot.name
@@ -245,8 +268,8 @@ def _supports(backend: SimBackend, name: str) -> list[str]:
 
 @register_predicate("lifted")
 class Lifted(SuccessChecker):
-    """The object's origin is at least ``height_m`` above where it started and nothing but the robot
-    holds it up."""
+    """The object's origin is at least ``height_m`` above where it started, a gripper holds it (both
+    fingers on it, or attached) and nothing but the robot holds it up."""
 
     params = {"object": Param("body", "the object to lift"),
               "height_m": Param("number", "rise of the object's origin in m", low=0.0)}
@@ -263,45 +286,68 @@ class Lifted(SuccessChecker):
         supports = _supports(backend, name)
         if supports:
             return False, f"{name} rose {rise:.3f} m but rests on {', '.join(supports)}"
-        return True, f"{name} rose {rise:.3f} m >= {h:.3f} m with nothing but the robot under it"
+        holders = _holders(backend, name)
+        if not holders:
+            return False, f"{name} rose {rise:.3f} m but no gripper holds it (flung or falling)"
+        return True, f"{name} rose {rise:.3f} m >= {h:.3f} m, held by the {' and '.join(holders)} gripper, nothing under it"
 
 
-@register_predicate("inside")
-class Inside(SuccessChecker):
-    """The object's origin is over a container's surface rectangle (in its frame) and between 2 cm
-    below it and ``depth_m`` above it."""
+class _OnSurface(SuccessChecker):
+    """A checker of an object with respect to a surface ``spec[surface_key]`` (``body/surface``)."""
 
-    params = {"object": Param("body", "the object to put in"),
-              "container": Param("surface", "the container's floor as body/surface, e.g. sink/basin"),
-              "depth_m": Param("number", "height above the floor that still counts as inside, m", low=0.0)}
-    below_m: ClassVar[float] = 0.02
+    surface_key: ClassVar[str] = "surface"
 
     @classmethod
     def check(cls, values, scene, path):
         _dynamic(scene, values["object"], path, "success.object")
 
     def reset(self, backend):
-        body, surf = self.spec["container"].split("/", 1)
+        body, surf = self.spec[self.surface_key].split("/", 1)
         s = body_surfaces(backend.scene.body(body))[surf]
         self._body, self._T_body_surface, self._half = body, s.T_body_surface, s.half_extents
         super().reset(backend)
 
+    def in_surface(self, backend, point_world: np.ndarray) -> np.ndarray:
+        """(x, y, z) of ``point_world`` in the surface's frame (m), the surface's body where it is now."""
+        T_world_surface = backend.object_pose(self._body) @ self._T_body_surface
+        return (T_inv(T_world_surface) @ np.append(point_world, 1.0))[:3]
+
+    def over(self, x: float, y: float) -> bool:
+        return abs(x) <= self._half[0] and abs(y) <= self._half[1]
+
+
+@register_predicate("inside")
+class Inside(_OnSurface):
+    """The object's origin is over a container's surface rectangle (in its frame) and between 2 cm
+    below it and ``depth_m`` above it, it rests on the container (a contact with it) and the hands
+    have let go of it (no finger on it)."""
+
+    params = {"object": Param("body", "the object to put in"),
+              "container": Param("surface", "the container's floor as body/surface, e.g. sink/basin"),
+              "depth_m": Param("number", "height above the floor that still counts as inside, m", low=0.0)}
+    below_m: ClassVar[float] = 0.02
+    surface_key: ClassVar[str] = "container"
+
     def evaluate(self, backend):
         name = self.spec["object"]
-        T_world_surface = backend.object_pose(self._body) @ self._T_body_surface
-        x, y, z = (T_inv(T_world_surface) @ np.append(backend.object_pose(name)[:3, 3], 1.0))[:3]
+        x, y, z = self.in_surface(backend, backend.object_pose(name)[:3, 3])
         where = f"{name} at ({x:+.3f}, {y:+.3f}, {z:+.3f}) m in {self.spec['container']}"
-        if abs(x) > self._half[0] or abs(y) > self._half[1]:
+        if not self.over(x, y):
             return False, f"{where}: outside the {2 * self._half[0]:.2f} x {2 * self._half[1]:.2f} m rectangle"
         if not -self.below_m <= z <= self.spec["depth_m"]:
             return False, f"{where}: height not within [-{self.below_m}, {self.spec['depth_m']}] m"
-        return True, f"{where}: inside"
+        if why := _not_released(backend, name):
+            return False, f"{where}: {why}"
+        if not any(c.body_b == self._body and c.distance <= TOUCH_M for c in backend.contacts(body_a=name)):
+            return False, f"{where}: not resting on {self._body}"
+        return True, f"{where}: inside, released"
 
 
 @register_predicate("stacked")
 class Stacked(SuccessChecker):
     """Each object rests on the one before it: origin within ``xy_tol_m`` of the lower one's in xy,
-    and ``min_dz_m``-``max_dz_m`` above it."""
+    ``min_dz_m``-``max_dz_m`` above it, supported by it (a contact from below), and released (no
+    finger on any of the stacked objects above the bottom one)."""
 
     params = {"objects": Param("bodies", "bottom to top; the bottom one may be a fixed plate"),
               "xy_tol_m": Param("number", "horizontal offset allowed between neighbours, m", 0.05, low=0.0),
@@ -326,7 +372,57 @@ class Stacked(SuccessChecker):
             if not self.spec["min_dz_m"] <= dz <= self.spec["max_dz_m"]:
                 return False, (f"{upper} is {dz:+.3f} m above {lower} (not within [{self.spec['min_dz_m']}, "
                                f"{self.spec['max_dz_m']}] m)")
-        return True, f"{' on '.join(reversed(names))}: stacked"
+        for lower, upper in zip(names, names[1:]):
+            if why := _not_released(backend, upper):
+                return False, why
+            if lower not in _supports(backend, upper):
+                return False, f"{upper} is over {lower} but not resting on it"
+        return True, f"{' on '.join(reversed(names))}: stacked and released"
+
+
+@register_predicate("placed_on")
+class PlacedOn(_OnSurface):
+    """The object stands on ``surface``: its origin (the bottom centre of every kind) over the surface
+    rectangle and within ``height_tol_m`` of its plane, upright within ``upright_deg``, resting on the
+    surface's body (a contact from below), released (no finger on it) and still (moved less than
+    1 mm per control step) for the last ``still_steps`` steps."""
+
+    params = {"object": Param("body", "the object to place"),
+              "surface": Param("surface", "where it must stand, as body/surface, e.g. shelf/board_1"),
+              "upright_deg": Param("number", "largest tilt of the object's z axis from the vertical, deg", 10.0,
+                                   low=0.0, high=90.0),
+              "height_tol_m": Param("number", "largest height of its origin above or below the surface, m", 0.02,
+                                    low=0.0),
+              "still_steps": Param("count", "control steps it must have been still for", 10, low=0, high=10_000)}
+    still_m: ClassVar[float] = 1e-3
+
+    def reset(self, backend):
+        self._last: np.ndarray | None = None
+        self._still = 0
+        super().reset(backend)
+
+    def evaluate(self, backend):
+        name = self.spec["object"]
+        T_obj = backend.object_pose(name)
+        moved = np.inf if self._last is None else float(np.linalg.norm(T_obj[:3, 3] - self._last))
+        self._last = T_obj[:3, 3].copy()
+        self._still = self._still + 1 if moved < self.still_m else 0
+        x, y, z = self.in_surface(backend, T_obj[:3, 3])
+        where = f"{name} at ({x:+.3f}, {y:+.3f}, {z:+.3f}) m on {self.spec['surface']}"
+        if not self.over(x, y):
+            return False, f"{where}: off the {2 * self._half[0]:.2f} x {2 * self._half[1]:.2f} m surface"
+        tilt = math.degrees(math.acos(float(np.clip(T_obj[2, 2], -1.0, 1.0))))
+        if tilt > self.spec["upright_deg"]:
+            return False, f"{where}: tilted {tilt:.0f} deg (> {self.spec['upright_deg']:.0f})"
+        if abs(z) > self.spec["height_tol_m"]:
+            return False, f"{where}: not on the surface's plane (within {self.spec['height_tol_m']} m)"
+        if why := _not_released(backend, name):
+            return False, f"{where}: {why}"
+        if self._body not in _supports(backend, name):
+            return False, f"{where}: not resting on {self._body}"
+        if self._still < self.spec["still_steps"]:
+            return False, f"{where}: still for {self._still} of {self.spec['still_steps']} steps"
+        return True, f"{where}: upright ({tilt:.0f} deg), released and still"
 
 
 @register_predicate("dust_removed")
