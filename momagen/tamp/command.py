@@ -4,7 +4,7 @@
 gripper commands sent last (``q_cmd``, ``grippers``), the recorded steps, the task's success
 checker, the planning world kept in step with the simulator, the steps that count as navigation
 and the annotation marks of the phases done. It sends joint rows as 21-D actions (every simulated
-step is recorded), follows collision-free joint paths (OMPL) within the velocity limits, and
+step is recorded and checked by the :mod:`~.monitor`), follows collision-free joint paths (OMPL) within the velocity limits, and
 snapshots and restores all of it, simulator state included, so that the search can back up.
 """
 
@@ -21,6 +21,7 @@ from momagen.planning import motion
 from momagen.planning.collision import CollisionWorld
 from momagen.sim_backends import SimBackend
 from momagen.tamp.config import GenerationConfig
+from momagen.tamp.monitor import ExecutionMonitor
 from momagen.tamp.tree import SearchTree
 from momagen.taskspec.predicates import make_checker
 from momagen.taskspec.task import TaskSpec
@@ -72,13 +73,17 @@ class Commander:
         self.world = CollisionWorld(self.spec, self.scene)
         self.q_cmd = backend.joint_positions().copy()
         self.grippers = [-1.0, -1.0]
+        self.monitor = ExecutionMonitor(backend, [b.name for b in self.scene.bodies
+                                                  if not b.is_static and b.name not in self.task.objects])
 
     # ------------------------------------------------------------------ sending
     def send(self, action: np.ndarray) -> None:
-        """Apply and record one control step (every simulated step is recorded)."""
+        """Apply and record one control step (every simulated step is recorded); raises
+        :class:`~.monitor.ExecutionFailed` when the step knocked a body the task does not move."""
         with self.tree.timed("simulation"):
             self.steps.record(action)
             self.checker.update(self.backend)
+            self.monitor.check(len(self.steps))
 
     def send_q(self, qs: np.ndarray) -> None:
         """Send each row of ``qs`` (or one configuration) as the commanded configuration, grippers as they are."""

@@ -31,6 +31,7 @@ from momagen.tamp.config import GenerationConfig
 from momagen.tamp.constraints import TaskSuccess, VisibilityManipulating
 from momagen.tamp.manipulation import Manipulator
 from momagen.tamp.methods import Method
+from momagen.tamp.monitor import ExecutionFailed
 from momagen.tamp.navigation import Navigator
 from momagen.tamp.search_log import SearchLog
 from momagen.tamp.tree import BudgetExceeded, SearchTree
@@ -133,13 +134,23 @@ class Attempt:
             if executed >= self.config.plans_per_phase:
                 break
             snap = cmd.snapshot()
-            if self.execute(i, plan) and self.solve_phase(i + 1, plan.node):
+            if self.monitored_execute(i, plan) and self.solve_phase(i + 1, plan.node):
                 self.tree.set_outcome(node, "ok", log=False)
                 return True
             executed += len(cmd.steps) > snap.steps  # a plan that failed before simulating is free
             cmd.restore(snap)
         self.tree.set_outcome(node, "fail", "no plan of this phase led to success", log=False)
         return False
+
+    def monitored_execute(self, i: int, plan: PhasePlan) -> bool:
+        """:meth:`execute`, with the execution monitor's verdict (a knocked body) as the plan's failure."""
+        try:
+            return self.execute(i, plan)
+        except ExecutionFailed as exc:
+            self.tree.add(plan.node, "monitor", {}, "fail", exc.reason, q=self.cmd.q_cmd, cause=exc.kind,
+                          pairs=tuple(("robot", b) for b in exc.bodies))
+            self.tree.fail(exc.kind, i, exc.reason, len(self.cmd.steps))
+            return False
 
     def execute(self, i: int, plan: PhasePlan) -> bool:
         """Drive (or replay the source's base), then the arms' approach, contact and retraction."""
