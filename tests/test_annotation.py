@@ -98,3 +98,19 @@ def test_a_good_recording_writes_the_steps_and_keeps_the_rest(task_copy):
     assert task.phases[0].recorded and task.sim == {"physics_hz": 120}
     assert (task_copy / "task.yaml").read_text().endswith("sim: {physics_hz: 120}\n")
     assert not (task_copy / "source_demo.recording.hdf5").exists()
+
+
+@pytest.mark.slow
+def test_a_brush_held_6_mm_over_the_pan_wipes_no_dust(tmp_path):
+    """The shipped scrub with its bristles held 6 mm above the floor instead of pressing on it (the
+    earlier recording's height): nothing touches the pan, no dust is removed, and the recording fails
+    without touching the shipped files."""
+    folder = tmp_path / "clean_frying_pan"
+    shutil.copytree(REPO / "tasks" / "clean_frying_pan", folder)
+    script = tmp_path / "hover.py"
+    text = (REPO / "tools" / "source_demos" / "clean_frying_pan.py").read_text()
+    assert "HOVER_M = -60.0, 12.0, -0.003" in text
+    script.write_text(text.replace("HOVER_M = -60.0, 12.0, -0.003", "HOVER_M = -60.0, 12.0, 0.006"))
+    proc = record(folder, script)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert '"reason": "0/16 dust markers removed' in proc.stdout

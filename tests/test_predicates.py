@@ -12,7 +12,7 @@ import yaml
 from momagen.errors import SpecError
 from momagen.sim_backends import BackendConfig, make_backend
 from momagen.taskspec import predicates
-from momagen.taskspec.dust import TOUCH_DISTANCE_M, Dust, bristle_shape, distance_to_box, floor_height_m, sunflower_disc
+from momagen.taskspec.dust import Dust, bristle_shape, distance_to_box, floor_height_m, sunflower_disc
 from momagen.taskspec.predicates import (
     Param,
     SuccessChecker,
@@ -259,7 +259,28 @@ def test_placed_on_needs_upright_resting_released_and_still(backend):
         assert not checker.success() and "tilted" in checker.reason()
 
 
-def test_dust_is_removed_by_the_bristles_only(backend):
+def test_dust_needs_pressing_bristles_moving_along_the_floor():
+    dust = Dust(SCENE.body("frying_pan"), SCENE.body("brush"), 16, 0.09)
+    T_pan = SCENE.body("frying_pan").T_world_body
+    marker = dust.positions_world(T_pan)[0]
+    bottom = dust.T_tool_bristles[:3, 3] - [0.0, 0.0, dust.bristle_half_extents[2]]
+
+    def at(dx: float, up_m: float) -> np.ndarray:
+        return T_from_xyz_rpy(marker - bottom + [dx, 0.0, up_m])
+
+    dust.update(T_pan, at(0.0, 0.005), [])  # 5 mm above: the simulator reports no contact
+    assert dust.update(T_pan, at(0.004, 0.005), []) == 0
+    touching = [(marker + [0.004, 0.0, 0.0], 2.0)]  # a bristle contact on the floor, 2 N
+    assert dust.update(T_pan, at(0.004, 0.0), [(marker, 0.2)]) == 0  # too light
+    assert dust.update(T_pan, at(0.004, 0.0), touching) == 0  # pressing but not moving along the floor
+    assert dust.update(T_pan, at(0.008, 0.0), [(marker + [0.0, 0.0, 0.05], 2.0)]) == 0  # a contact off the floor
+    assert dust.update(T_pan, at(0.012, 0.0), touching) >= 1  # pressing and moving: the marker is wiped
+    assert dust.state.removed[0]
+
+
+def test_dust_is_removed_by_scrubbing_only(backend):
+    """A brush held 5 mm above the pan floor, swept over every marker, removes no dust; the same brush
+    pressing on the floor and moving along it removes the markers it passes over."""
     raw = {"predicate": "dust_removed", "object": "frying_pan", "tool": "brush", "count": 16, "radius_m": 0.09,
            "fraction": 0.8}
     checker = checker_from_spec(validate_success(raw, SCENE, PATH))
@@ -271,22 +292,25 @@ def test_dust_is_removed_by_the_bristles_only(backend):
         T_pan = backend.object_pose("frying_pan")
         markers = dust.positions_world(T_pan)
         assert np.allclose(markers[:, 2], T_pan[2, 3] + SCENE.body("frying_pan").params["wall"])
-        # Bristles 5 cm above the floor, or far away, remove nothing.
-        for lift in (np.array([0.0, 0.0, 0.05]), np.array([0.5, 0.0, 0.0])):
-            backend.set_object_pose("brush", T_from_xyz_rpy(T_pan[:3, 3] - dust.T_tool_bristles[:3, 3] + lift))
-            checker.update(backend)
-            assert checker.dust_state.removed_count == 0
-        wiped = []
-        for p in markers[:12]:
-            T_brush = T_from_xyz_rpy(p - dust.T_tool_bristles[:3, 3] + [0, 0, 0.0125 + TOUCH_DISTANCE_M * 0.5])
-            backend.set_object_pose("brush", T_brush)
-            checker.update(backend)
-            wiped.append(checker.dust_state.removed_count)
-        assert wiped[-1] >= 12 and np.all(np.diff(wiped) >= 0)
-        assert checker.success() == (wiped[-1] >= 13)
-        for p in markers[12:]:
-            backend.set_object_pose("brush", T_from_xyz_rpy(p - dust.T_tool_bristles[:3, 3] + [0, 0, 0.02]))
-            checker.update(backend)
-        assert checker.success() and checker.dust_state.removed_count == 16, checker.reason()
+        bottom = dust.T_tool_bristles[:3, 3] - [0.0, 0.0, dust.bristle_half_extents[2]]  # bristles' bottom, brush frame
+
+        def sweep(height_m: float, points: np.ndarray) -> list[int]:
+            """Move the brush in 2 mm steps through ``points`` with its bristles ``height_m`` over the floor."""
+            wiped = []
+            for a, b in zip(points, points[1:]):
+                for s in np.linspace(0.0, 1.0, max(2, int(np.linalg.norm(b - a) / 0.002))):
+                    p = (1 - s) * a + s * b
+                    backend.set_object_pose("brush", T_from_xyz_rpy(p - bottom + [0.0, 0.0, height_m]))
+                    _settle(backend, 1)
+                    checker.update(backend)
+                wiped.append(checker.dust_state.removed_count)
+            return wiped
+
+        # A free brush falls 5 mm in one control step, so in this world it hovers 2 cm up; the held brush of
+        # a scrub 6 mm above the floor is tests/test_annotation.py's (slow) recording.
+        assert sweep(0.02, markers) == [0] * 15
+        wiped = sweep(-0.002, markers)  # pressing into the floor (the solver pushes back: a contact force)
+        assert wiped[-1] >= 13 and np.all(np.diff(wiped) >= 0), wiped
+        assert checker.success(), checker.reason()
     checker.reset(backend)
     assert checker.dust_state.removed_count == 0 and not checker.success()  # a reset brings the dust back

@@ -1,9 +1,13 @@
 """Dust on a container's floor and a tool that wipes it off: the state of ``dust_removed``.
 
 Dust is virtual: ``count`` point markers laid on the floor of a body (the frying pan) in that
-body's frame, so they move with it, and removed for good when the tool's bristles come within
-:data:`TOUCH_DISTANCE_M` of them. Nothing is added to the simulator, so dust costs no contacts and
-behaves the same in every backend; it is evaluated once per control step.
+body's frame, so they move with it. A marker is removed for good only by scrubbing: in a control
+step in which the tool touches the container (a simulator contact pressing with at least
+:data:`SCRUB_FORCE_N`, at a point of the bristle block near the container's floor) and the
+bristles move along the floor (at least :data:`SCRUB_MOVE_M` since the previous step, in the
+container's frame), the markers within :data:`TOUCH_DISTANCE_M` of the bristle block are wiped.
+Bristles hovering over the floor, however close, remove nothing. Nothing is added to the simulator,
+so dust costs no contacts of its own; it is evaluated once per control step.
 
 * Layout: a sunflower (Vogel) spiral, ``r_i = R sqrt((i + 0.5) / N)``, ``theta_i = i * golden
   angle``, which covers a disc evenly for any ``N`` and depends on nothing but ``N`` and ``R``, so
@@ -18,14 +22,23 @@ behaves the same in every backend; it is evaluated once per control step.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from momagen.world.bodies import BodySpec, Shape
+from momagen.world.geometry import T_inv
 
-TOUCH_DISTANCE_M = 0.015
-"""A marker is removed when the bristle box comes this close (m)."""
+TOUCH_DISTANCE_M = 0.01
+"""While scrubbing, a marker this close (m) to the bristle block is wiped: where the block presses, its 1 cm
+bristles bend flat on the floor (with 3 mm, only the lowest edge of the tilted block wiped, 9-11 of 16 markers)."""
+SCRUB_FORCE_N = 0.5
+"""Least normal force (N) of a tool-container contact that counts as the bristles pressing on the floor."""
+SCRUB_MOVE_M = 3e-4
+"""Least motion (m per control step, 9 mm/s at 30 Hz) of the bristles along the floor that counts as scrubbing."""
+CONTACT_MARGIN_M = 0.005
+"""A contact point counts as the bristles' when it lies within this (m) of the bristle block and of the floor."""
 GOLDEN_ANGLE_RAD = math.pi * (3.0 - math.sqrt(5.0))
 
 
@@ -108,15 +121,34 @@ class Dust:
         bristles = bristle_shape(tool)
         self.T_tool_bristles = bristles.T_body_shape.copy()
         self.bristle_half_extents = shape_half_extents(bristles)
+        self.floor_z = float(z[0, 0]) if count else 0.0
+        self._last_bristles: np.ndarray | None = None  # bristle centre in the container frame, last update
 
     def positions_world(self, T_world_container: np.ndarray) -> np.ndarray:
         """Marker positions (N x 3, m) in the world for the container's current pose."""
         return self.state.positions_body @ T_world_container[:3, :3].T + T_world_container[:3, 3]
 
-    def update(self, T_world_container: np.ndarray, T_world_tool: np.ndarray) -> int:
-        """Remove the markers the bristles touch now; returns how many were removed by this call."""
+    def scrubbing(self, T_world_container: np.ndarray, T_world_tool: np.ndarray,
+                  contacts: Sequence[tuple[np.ndarray, float]]) -> bool:
+        """Whether the bristles press on the floor and move along it now. ``contacts``: (position (3,)
+        world, normal force N) of the tool's contacts with the container in the last physics step."""
+        T_world_bristles = T_world_tool @ self.T_tool_bristles
+        centre = (T_inv(T_world_container) @ np.append(T_world_bristles[:3, 3], 1.0))[:3]
+        moved = np.inf if self._last_bristles is None else float(np.linalg.norm(centre[:2] - self._last_bristles[:2]))
+        self._last_bristles = centre
+        pressing = [p for p, force in contacts if force >= SCRUB_FORCE_N]
+        if not pressing or moved < SCRUB_MOVE_M:
+            return False
+        pts = np.asarray(pressing, float).reshape(-1, 3)
+        on_bristles = distance_to_box(pts, T_world_bristles, self.bristle_half_extents) <= CONTACT_MARGIN_M
+        floor_z = (pts - T_world_container[:3, 3]) @ T_world_container[:3, 2] - self.floor_z
+        return bool(np.any(on_bristles & (np.abs(floor_z) <= CONTACT_MARGIN_M)))
+
+    def update(self, T_world_container: np.ndarray, T_world_tool: np.ndarray,
+               contacts: Sequence[tuple[np.ndarray, float]] = ()) -> int:
+        """Remove the markers the bristles wipe now (see the module docstring); returns how many."""
         left = ~self.state.removed
-        if not left.any():
+        if not self.scrubbing(T_world_container, T_world_tool, contacts) or not left.any():
             return 0
         d = distance_to_box(self.positions_world(T_world_container)[left], T_world_tool @ self.T_tool_bristles,
                             self.bristle_half_extents)

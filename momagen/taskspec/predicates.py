@@ -428,7 +428,8 @@ class PlacedOn(_OnSurface):
 @register_predicate("dust_removed")
 class DustRemoved(SuccessChecker):
     """At least ``fraction`` of ``count`` dust markers on ``object``'s floor, within ``radius_m`` of
-    its centre, were touched by ``tool``'s bristles (see :mod:`momagen.taskspec.dust`)."""
+    its centre, were wiped by ``tool``'s bristles scrubbing: pressing on the floor and moving along
+    it (see :mod:`momagen.taskspec.dust`)."""
 
     params = {"object": Param("body", "the container with the dust (the pan)"),
               "tool": Param("body", "the tool whose lowest shape wipes the dust (the brush)"),
@@ -462,7 +463,9 @@ class DustRemoved(SuccessChecker):
 
     def evaluate(self, backend):
         assert self._dust is not None, "reset() first"
-        self._dust.update(backend.object_pose(self.spec["object"]), backend.object_pose(self.spec["tool"]))
+        tool, pan = self.spec["tool"], self.spec["object"]
+        touching = [(c.position, c.normal_force) for c in backend.contacts(body_a=tool, body_b=pan)]
+        self._dust.update(backend.object_pose(pan), backend.object_pose(tool), touching)
         s = self._dust.state
         ok = s.fraction_removed >= self.spec["fraction"]
         return ok, (f"{s.removed_count}/{s.count} dust markers removed ({s.fraction_removed:.2f} "

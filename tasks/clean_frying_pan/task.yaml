@@ -26,5 +26,5 @@ annotation:
       left: {object_ref: brush, attached_obj: null, mp_end_step: 664, subtask_term_step: 823, retract_type: no_retract, symmetric_object: false}
       right: {object_ref: frying_pan, attached_obj: frying_pan, mp_end_step: 615, subtask_term_step: 615, retract_type: no_retract, symmetric_object: false}
     - type: coordinated
-      left: {object_ref: robot, attached_obj: brush, mp_end_step: 1042, subtask_term_step: 1911, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: false}
-      right: {object_ref: robot, attached_obj: frying_pan, mp_end_step: 1042, subtask_term_step: 1911, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: false}
+      left: {object_ref: robot, attached_obj: brush, mp_end_step: 1039, subtask_term_step: 1908, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: false}
+      right: {object_ref: robot, attached_obj: frying_pan, mp_end_step: 1039, subtask_term_step: 1908, retract_type: retract_to_canonical_pose_maintain_orn, symmetric_object: false}

@@ -31,13 +31,13 @@ Phase marks (see ``tasks/clean_frying_pan/task.yaml``):
 Scrub geometry. The bristle block (7 x 5 x 2.5 cm) sits under a handle whose underside is only
 2.5 cm above the bristles' bottom, lower than the pan's rim (3.9 cm above its floor): a flat brush
 cannot sweep the near half of the pan without its handle crossing the wall. The brush is tilted
-:data:`TILT_DEG` (bristle end down) so the handle clears the rim; its lowest bristle edge moves
-:data:`HOVER_M` above the floor, inside the dust's touch distance
-(:data:`momagen.taskspec.dust.TOUCH_DISTANCE_M`), so the bristles never press on the pan. The strokes (four
-columns, to and fro across the brush, in the frame of the pan as it is actually held) were laid out
-offline against the pan's shapes with 6 mm of clearance between brush and pan and cover 15 of the
-16 dust markers; if the operator still sees too much dust (it tracks the markers itself) it goes
-over the columns once more.
+:data:`TILT_DEG` (bristle end down) so the handle clears the rim; its lowest bristle edge is commanded
+:data:`HOVER_M` (-3 mm) into the floor, so the bristles press on the pan and dust is wiped where they
+do (:mod:`momagen.taskspec.dust`: contact force, motion along the floor, markers within
+:data:`momagen.taskspec.dust.TOUCH_DISTANCE_M` of the pressing block). The strokes (four columns, to
+and fro across the brush, in the frame of the pan as it is actually held) were laid out offline
+against the pan's shapes and cover 15 of the 16 dust markers; if the operator still sees too much
+dust (it tracks the markers itself) it goes over the columns once more.
 
 Every motion while something is held is a task-space line with IK at each control step, arm only.
 The assisted grasp lets the 0.8 kg pan droop about 4 deg about the handle; the scrub frame is taken
@@ -74,7 +74,7 @@ BRUSH_OUT = np.array([0.0, 0.0, 0.08])  # brush out of the pan after the scrub (
 # its left. The brush points forward-right (heading HEADING_DEG), tilted TILT_DEG bristle end down,
 # its lowest bristle edge HOVER_M above the floor. Each column: (c, s_from, s_to), c the edge's
 # offset along the brush axis, s its offset across the brush (to the brush's left), m.
-HEADING_DEG, TILT_DEG, HOVER_M = -60.0, 12.0, 0.006
+HEADING_DEG, TILT_DEG, HOVER_M = -60.0, 12.0, -0.003
 COLUMNS = ((0.06, -0.06, 0.065), (0.02, -0.07, 0.07), (-0.03, -0.03, 0.025), (-0.04, -0.005, 0.01))
 APPROACH_M = 0.06  # height of the brush above its first stroke before it goes in
 STROKE_MPS = 0.08
@@ -286,7 +286,8 @@ def record(op: Operator, task: TaskSpec) -> list[dict[str, tuple[int, int]]]:
     def on_step() -> None:  # the operator watches the dust too (the task's checker is the judge)
         if outer:
             outer()
-        dust.update(op.backend.object_pose(spec["object"]), op.backend.object_pose(spec["tool"]))
+        touching = [(c.position, c.normal_force) for c in op.backend.contacts(body_a=spec["tool"], body_b=spec["object"])]
+        dust.update(op.backend.object_pose(spec["object"]), op.backend.object_pose(spec["tool"]), touching)
 
     op.on_step = on_step
     plan = Plan(op, task, floor_z)
