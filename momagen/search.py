@@ -57,6 +57,7 @@ class RunStats:
     method: str
     backend: str
     seed: int
+    grasp_mode: str = "physical"
     attempts: int = 0
     successes: int = 0
     failures: Counter = field(default_factory=Counter)
@@ -85,7 +86,7 @@ class RunStats:
         total = time.perf_counter() - self.started
         vis = self.visibility_per_demo
         return {"task": self.task, "level": self.level, "method": self.method, "backend": self.backend,
-                "seed": self.seed, "attempts": self.attempts, "successes": self.successes,
+                "grasp_mode": self.grasp_mode, "seed": self.seed, "attempts": self.attempts, "successes": self.successes,
                 "success_rate": self.successes / self.attempts if self.attempts else 0.0,
                 "visibility_nav": {"mean": float(np.mean(vis)) if vis else None, "per_demo": vis},
                 "failures": {k: self.failures.get(k, 0) for k in FAILURES},
@@ -212,7 +213,7 @@ def main() -> int:
         from momagen.io.rerun_log import Recorder
 
         recorder = Recorder(out / "search.rrd", app_id=f"momagen_{task.name}")
-    stats = RunStats(task.name, args.level, method.name, args.backend, args.seed)
+    stats = RunStats(task.name, args.level, method.name, args.backend, args.seed, backend_config.grasp_mode)
     info = DatasetInfo(task=task.name, robot=task.robot.name, backend=args.backend,
                        backend_config=backend_config.to_dict(), control_hz=backend_config.control_hz,
                        task_path=str(task.path), level=args.level, method=method.name, seed=args.seed,

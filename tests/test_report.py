@@ -85,6 +85,7 @@ def test_report_from_a_grid_writes_every_file(grid_report):
     assert all(f"src='{name}'" in page for name in (*FIGURES, "diversity_pick_cup.png"))
     md = (out / "report.md").read_text()
     assert "| D0 | momagen | 1.00 |" in md or "| D0 | momagen | 0.50 |" in md or "| D0 | momagen | 0.00 |" in md
+    assert "## How the data was made" in md and "Grasps: " in md  # the grasp model of every cell is stated
     assert md.count("*not enough data*") + md.count("*holds*") + md.count("*does not hold*") == 4
     rows = (out / "diversity.csv").read_text().splitlines()
     assert rows[0].startswith("task,level,method,demos,") and len(rows) == 1 + len({r.split(",")[2] for r in rows[1:]})

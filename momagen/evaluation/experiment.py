@@ -139,8 +139,11 @@ def merge_stats(parts: Sequence[dict]) -> dict:
         failures.update(p["failures"])
         by_component.update(p["time"]["by_component"])
     total_s = sum(p["time"]["total_s"] for p in parts)
+    modes = {p.get("grasp_mode") for p in parts}
+    if len(modes) > 1:
+        raise ValueError(f"the parts of one cell were made with different grasp modes: {sorted(map(str, modes))}")
     return {"task": first["task"], "level": first["level"], "method": first["method"], "backend": first.get("backend"),
-            "seed": first["seed"], "attempts": attempts, "successes": successes,
+            "grasp_mode": first.get("grasp_mode"), "seed": first["seed"], "attempts": attempts, "successes": successes,
             "success_rate": successes / attempts if attempts else 0.0,
             "visibility_nav": {"mean": _mean(per_demo), "per_demo": per_demo},
             "failures": dict(failures),

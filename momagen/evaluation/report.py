@@ -213,6 +213,20 @@ def visibility_table(cells: Sequence[CellData]) -> Table:
                        "target; – where a cell has no successful demo.")
 
 
+def grasp_mode(stats: dict) -> str:
+    """How the cell's objects were held: ``physical`` (finger friction) or ``assisted`` (a joint made
+    when both fingers touch). Stats written before the mode was recorded come from runs that always
+    used assisted grasps."""
+    return str(stats.get("grasp_mode") or "assisted (not recorded)")
+
+
+def grasp_note(cells: Sequence[CellData]) -> str:
+    modes = Counter(grasp_mode(c.stats) for c in cells)
+    return ("Grasps: " + ", ".join(f"{n} cells {m}" for m, n in sorted(modes.items())) +
+            ". `assisted` holds an object by a fixed joint made as soon as both fingers touch it (OmniGibson-style); "
+            "`physical` by finger friction and force alone.")
+
+
 def cells_table(cells: Sequence[CellData]) -> Table:
     """One row per cell, in table order: attempts, successes, rate, visibility, process seconds, datasets."""
     tasks, levels, per_level = grid_axes(cells)
@@ -221,10 +235,10 @@ def cells_table(cells: Sequence[CellData]) -> Table:
     for key in ((t, lv, m) for t in tasks for lv in levels for m in per_level[lv]):
         if key in by_key:
             s, n = by_key[key].stats, len(by_key[key].datasets)
-            rows.append([*key, str(s["attempts"]), str(s["successes"]), fmt(s["success_rate"], 4),
+            rows.append([*key, grasp_mode(s), str(s["attempts"]), str(s["successes"]), fmt(s["success_rate"], 4),
                          fmt(visibility_mean(s), 4), fmt(s["time"].get("total_s"), 1), fmt(s["time"].get("per_success_s"), 1),
                          str(n)])
-    return Table("Cells", ["task", "level", "method", "attempts", "successes", "success_rate", "visibility_nav",
+    return Table("Cells", ["task", "level", "method", "grasp_mode", "attempts", "successes", "success_rate", "visibility_nav",
                            "process_s", "s_per_success", "datasets"], rows)
 
 
@@ -885,6 +899,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     for name, table in tables.items():
         (out / f"{name}.csv").write_text(table.csv())
     sections = [
+        Section("How the data was made", text=[grasp_note(cells)]),
         Section("Claims of the paper, checked", text=[c.markdown() for c in claims(cells, divs, have_datasets)]),
         Section("Success rate", [tables["success_rate"]]),
         Section("Navigation visibility", [tables["visibility"]],

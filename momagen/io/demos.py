@@ -312,7 +312,8 @@ class DatasetInfo:
 
     def attrs(self) -> dict[str, Any]:
         return {"format": FORMAT, "task": self.task, "task_path": self.task_path, "robot": self.robot,
-                "backend": self.backend, "backend_config": json.dumps(_jsonable(self.backend_config)),
+                "backend": self.backend, "grasp_mode": str(self.backend_config.get("grasp_mode", "")),
+                "backend_config": json.dumps(_jsonable(self.backend_config)),
                 "control_hz": float(self.control_hz), "level": self.level, "method": self.method,
                 "seed": int(self.seed), "source_demo": self.source_demo, "config": json.dumps(_jsonable(self.config)),
                 "scene": json.dumps(self.scene), "annotation": json.dumps(self.annotation),
