@@ -7,13 +7,14 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import h5py
 import numpy as np
 import pytest
 
 from momagen.io.demos import list_demos, load_demo
-from momagen.io.replay import replay_demo
+from momagen.io.replay import backend_config_for, replay_demo
 from momagen.tamp.config import GenerationConfig
 from momagen.taskspec.task import load_task
 
@@ -132,3 +133,13 @@ def test_keep_failed_writes_each_failed_attempts_execution_and_video(tmp_path):
 def test_video_needs_keep_failed(tmp_path):
     proc = run_search("--video", "--out", str(tmp_path / "x"))
     assert proc.returncode == 2 and "--video needs --keep-failed" in proc.stderr
+
+
+def test_replaying_with_another_grasp_model_is_warned_about(small_run, caplog):
+    demo = load_demo(small_run / "dataset.hdf5", 0)
+    task = load_task("pick_cup")
+    recorded = backend_config_for(demo)
+    other = "physical" if recorded.grasp_mode == "assisted" else "assisted"
+    with caplog.at_level("WARNING", logger="momagen.io.replay"):
+        replay_demo(demo, task, config=replace(recorded, grasp_mode=other))
+    assert f"was made with {recorded.grasp_mode} grasps and is replayed with {other} grasps" in caplog.text

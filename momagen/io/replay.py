@@ -17,7 +17,7 @@ import argparse
 import json
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ from momagen.errors import SpecError
 from momagen.io.demos import Demo, load_demo, pose7, scene_from_data
 from momagen.io.video import SideBySideVideo
 from momagen.sim_backends import BackendConfig, make_backend
+from momagen.sim_backends.base import GRASP_MODES
 from momagen.taskspec.predicates import make_checker
 from momagen.taskspec.task import TaskSpec, load_task
 from momagen.world.scene import SceneSpec
@@ -100,7 +101,16 @@ def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, vid
     """Replay ``demo`` open loop in a new backend and evaluate ``task``'s success predicate."""
     t0 = time.perf_counter()
     backend_name = backend_name or str(demo.attrs.get("backend") or "pybullet")
-    config = config or backend_config_for(demo)
+    recorded = backend_config_for(demo)
+    config = config or recorded
+    if config.grasp_mode != recorded.grasp_mode:
+        # Warned, not refused: replaying with the other grasp model is how a user measures what the
+        # data is worth under real contacts (it is what bench_replay --grasp-mode does).
+        log.warning("%s:%s was made with %s grasps and is replayed with %s grasps: where the recording relied on %s, "
+                    "objects may slip or drop, and the verdict describes %s grasping, not the recording",
+                    demo.path, demo.name, recorded.grasp_mode, config.grasp_mode,
+                    "an assisted joint" if recorded.grasp_mode == "assisted" else "finger friction",
+                    config.grasp_mode)
     checker = make_checker(task)
     writer = None
     names = demo.object_names
@@ -149,10 +159,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backend", default=None, help="simulator backend (default: the one the file was made with)")
     parser.add_argument("--task", default=None, help="task name or folder (default: from the file)")
     parser.add_argument("--frame-every", type=int, default=2, help="video frame every N steps (default 2: 15 fps)")
+    parser.add_argument("--grasp-mode", choices=GRASP_MODES, default=None,
+                        help="replay with this grasp model (default: the one the file was made with; another one is warned about)")
     args = parser.parse_args(argv)
     demo = load_demo(args.file, args.demo)
     task = task_for_demo(demo, args.task)
-    result = replay_demo(demo, task, args.backend, args.video, frame_every=max(1, args.frame_every))
+    config = backend_config_for(demo)
+    if args.grasp_mode is not None:
+        config = replace(config, grasp_mode=args.grasp_mode)
+    result = replay_demo(demo, task, args.backend, args.video, config=config, frame_every=max(1, args.frame_every))
     verdict = "SUCCESS" if result.success else "FAILURE"
     print(f"{verdict}: {result.task} {args.file}:{demo.name} replayed open loop for {result.steps} steps: "
           f"{result.reason}")
