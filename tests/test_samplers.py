@@ -14,17 +14,16 @@ import pytest
 from momagen.planning.collision import CollisionWorld
 from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
+from momagen.tamp.arm_samplers import GateResult, arm_ik_candidates, gate
+from momagen.tamp.gaze import gaze_angles
 from momagen.tamp.samplers import (
     BaseCandidate,
-    GateResult,
     ReachModel,
     Rejection,
-    arm_ik_candidates,
     base_pose_candidates,
-    gate,
     torso_candidates,
 )
-from momagen.tamp.visibility import gaze_angles, make_visibility_fn, object_surface_points
+from momagen.tamp.visibility import make_visibility_fn, object_surface_points
 from momagen.taskspec.task import load_task
 from momagen.world.bodies import BodySpec, Shape
 from momagen.world.geometry import T_from_xyyaw, make_T, pose_error, wrap_angle

@@ -13,7 +13,7 @@ import pytest
 
 from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
-from momagen.tamp.visibility import (
+from momagen.tamp.gaze import (
     GazeConfig,
     aim_torso,
     bearings_along,
@@ -21,6 +21,9 @@ from momagen.tamp.visibility import (
     face_target_path,
     gaze_angles,
     gaze_torso_path,
+    track_within_limits,
+)
+from momagen.tamp.visibility import (
     in_frustum,
     navigation_visibility,
     navigation_visibility_frames,
@@ -31,7 +34,6 @@ from momagen.tamp.visibility import (
     segmentation_pixels,
     segmentation_visible,
     sightlines,
-    track_within_limits,
     transform_points,
     visible_fraction,
     visible_mask,

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from momagen.planning.kinematics import IKOptions, Kinematics
-from momagen.tamp import contact, samplers
+from momagen.tamp import arm_samplers, contact, samplers
 from momagen.tamp.command import Commander
 from momagen.tamp.constraints import BimanualTiming, KinematicFeasibility
 from momagen.tamp.methods import Method
@@ -48,9 +48,9 @@ class Manipulator:
     def ik_candidates(self, i: int, q_seed: np.ndarray, side_targets: dict[str, list[np.ndarray]], with_torso: bool,
                       n_seeds: int, hold: dict[str, np.ndarray] | None = None) -> list[np.ndarray | samplers.Rejection]:
         """Pregrasp configurations from ``q_seed`` at which every subsampled contact pose of phase
-        ``i`` is reachable too (:func:`~.samplers.arm_ik_candidates`), with their rejections."""
+        ``i`` is reachable too (:func:`~.arm_samplers.arm_ik_candidates`), with their rejections."""
         with self.tree.timed("arm_ik"):
-            return list(samplers.arm_ik_candidates(self.kin, self.cmd.world, q_seed, side_targets, self.cmd.rng,
+            return list(arm_samplers.arm_ik_candidates(self.kin, self.cmd.world, q_seed, side_targets, self.cmd.rng,
                                                    with_torso=with_torso, n_seeds=n_seeds,
                                                    target_object=self.source.phases[i].contact_object,
                                                    options=LOOSE_IK, hold=hold))

@@ -19,7 +19,7 @@ import numpy as np
 
 from momagen.planning import motion
 from momagen.planning.kinematics import Kinematics
-from momagen.tamp import routes, samplers, visibility
+from momagen.tamp import gaze, routes, samplers, visibility
 from momagen.tamp.command import Commander
 from momagen.tamp.methods import Method
 from momagen.tamp.search_log import SearchLog
@@ -176,7 +176,7 @@ class Navigator:
             self.log.base_path(i, base_path)
         if gaze:  # face the target while driving where that stays collision free
             with self.tree.timed("base_planning"):
-                base_path = visibility.face_target_path(base_path, point[:2], is_valid)
+                base_path = gaze.face_target_path(base_path, point[:2], is_valid)
         qs = self.gaze_drive(i, base_path, q_arrive, point) if gaze else self.timed_drive(base_path)
         start_step = len(cmd.steps)
         cmd.send_q(qs)
@@ -243,23 +243,23 @@ class Navigator:
     def gaze_drive(self, i: int, base_path: np.ndarray, q_arrive: np.ndarray, point: np.ndarray) -> np.ndarray:
         """Soft visibility for the drive along ``base_path``: first turn the torso (at the start base, on a
         collision-checked path) to aim the eyes at ``point``, or towards the side it will come round
-        from when it is behind (:func:`~.visibility.aim_torso`), then time the drive with the torso
+        from when it is behind (:func:`~.gaze.aim_torso`), then time the drive with the torso
         blending from there to ``q_arrive``'s torso (:meth:`timed_drive`) and re-aim it along the way
-        (:func:`~.visibility.gaze_torso_path`). Where that collides, the torso keeps the blend
-        (:func:`~.visibility.clear_gaze_path`)."""
+        (:func:`~.gaze.gaze_torso_path`). Where that collides, the torso keeps the blend
+        (:func:`~.gaze.clear_gaze_path`)."""
         cmd = self.cmd
         rows = np.repeat(cmd.q_cmd[None], len(base_path), axis=0)
         rows[:, self.base_idx] = base_path
         with self.tree.timed("base_planning"):
-            bearing = float(visibility.bearings_along(rows, self.base_idx, point[:2])[0])
+            bearing = float(gaze.bearings_along(rows, self.base_idx, point[:2])[0])
             q_aim = cmd.q_cmd.copy()
-            q_aim[self.torso_idx] = visibility.aim_torso(self.kin, cmd.q_cmd, point, bearing, self.rng)
+            q_aim[self.torso_idx] = gaze.aim_torso(self.kin, cmd.q_cmd, point, bearing, self.rng)
         moving = cmd.moving_joints(q_aim)
         if moving.size and not cmd.follow_joint_path(q_aim, moving).success:
             log.info("phase %d: no path to aim the eyes before driving", i)
         qs = self.timed_drive(base_path, q_arrive[self.torso_idx])
         with self.tree.timed("base_planning"):
-            return visibility.gaze_torso_path(self.kin, qs, point, self.rng, self.backend.control_dt,
+            return gaze.gaze_torso_path(self.kin, qs, point, self.rng, self.backend.control_dt,
                                               collides=cmd.world.in_collision)
 
     def timed_drive(self, base_path: np.ndarray, torso_end: np.ndarray | None = None) -> np.ndarray:
