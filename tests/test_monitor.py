@@ -54,7 +54,7 @@ def test_an_arm_swept_through_a_bottle_fails_as_disturbed_scene(setup):
     ramp = np.concatenate([ramp, np.repeat(q_untucked[None], 30, axis=0)])  # and hold while the arm catches up
     with pytest.raises(ExecutionFailed) as err:
         cmd.send_q(ramp)
-    assert err.value.kind == "disturbed_scene" and err.value.bodies == ("bottle_0",), err.value.reason
+    assert err.value.kind == "disturbed_scene" and err.value.bodies == ("bottle_0",)
     assert f"> {DISTURB_M} m" in err.value.reason
     # Through the search, the same execution is a failed plan of class disturbed_scene, then backed out of.
     cmd.restore(snap)
@@ -74,17 +74,4 @@ def test_a_motion_that_misses_the_bottle_passes(setup):
     q = cmd.q_cmd.copy()
     q[cmd.torso_idx[-1]] += 0.3  # turn the torso a little, arms tucked
     cmd.send_q(joint_ramp(cmd.spec, cmd.q_cmd, q, cmd.backend.control_dt))
-    cmd.restore(snap)
-
-
-def test_driving_into_the_side_table_fails_as_execution_collision(setup):
-    attempt, _ = setup
-    cmd = attempt.cmd
-    snap = cmd.snapshot()
-    q = cmd.q_cmd.copy()
-    q[cmd.base_idx[0]] += 0.4  # straight ahead, into the table's legs
-    with pytest.raises(ExecutionFailed) as err:
-        cmd.send_q(joint_ramp(cmd.spec, cmd.q_cmd, q, cmd.backend.control_dt))
-    assert err.value.kind == "execution_collision" and err.value.bodies == ("side_table",), err.value.reason
-    assert "× side_table pressed with" in err.value.reason and " N (> 10 N) at step " in err.value.reason
     cmd.restore(snap)

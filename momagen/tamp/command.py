@@ -74,9 +74,7 @@ class Commander:
         self.q_cmd = backend.joint_positions().copy()
         self.grippers = [-1.0, -1.0]
         self.monitor = ExecutionMonitor(backend, [b.name for b in self.scene.bodies
-                                                  if not b.is_static and b.name not in self.task.objects],
-                                        {b.name for b in self.scene.bodies if b.kind == "floor"},
-                                        self.config.collision_force_n)
+                                                  if not b.is_static and b.name not in self.task.objects])
 
     # ------------------------------------------------------------------ sending
     def send(self, action: np.ndarray) -> None:

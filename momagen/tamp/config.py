@@ -60,10 +60,6 @@ class GenerationConfig:
     nav_visibility_every: int = 5
     """Render the eyes camera (at its own resolution) on every k-th navigation frame for the
     paper's visibility metric."""
-    collision_force_n: float = 10.0
-    """Execution monitor (:mod:`~momagen.tamp.monitor`): a contact of the robot with a body other than
-    the floor, what it holds and the phase's annotated objects, pressing harder than this (N, the
-    weight of about 1 kg), fails the plan as ``execution_collision``."""
     replay_check: bool = True
     """Re-run every successful demo open loop from its initial state and keep that run: the dataset
     then replays exactly (a saved-and-restored search run can differ slightly from a plain one)."""

@@ -144,13 +144,11 @@ class Attempt:
 
     def monitored_execute(self, i: int, plan: PhasePlan) -> bool:
         """:meth:`execute`, with the execution monitor's verdict (a knocked body) as the plan's failure."""
-        self.cmd.monitor.allow({name for seg in self.phases[i].arms.values() if seg is not None
-                                for name in (seg.object_ref, seg.attached_obj) if name is not None})
         try:
             return self.execute(i, plan)
         except ExecutionFailed as exc:
             self.tree.add(plan.node, "monitor", {}, "fail", exc.reason, q=self.cmd.q_cmd, cause=exc.kind,
-                          pairs=exc.pairs)
+                          pairs=tuple(("robot", b) for b in exc.bodies))
             self.tree.fail(exc.kind, i, exc.reason, len(self.cmd.steps))
             return False
 

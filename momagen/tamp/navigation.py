@@ -156,8 +156,8 @@ class Navigator:
             self.replay_drive(i, replay)
             return True
         look_object = self.source.phases[i].look_object
-        gaze = self.method.has("visibility_navigating") and look_object is not None
-        point = self.look_point(look_object, {}) if gaze else None
+        in_sight = self.method.has("visibility_navigating") and look_object is not None
+        point = self.look_point(look_object, {}) if in_sight else None
         node = self.tree.add(node, "base_plan", {"goal": list(goal_xyyaw)}, q=q_arrive)
         is_valid = self.to_driving_pose(i, goal_xyyaw, q_arrive, node)
         start = tuple(float(v) for v in cmd.q_cmd[self.base_idx])
@@ -169,15 +169,15 @@ class Navigator:
             self.tree.fail("base_plan", i, result.reason, len(cmd.steps))
             return False
         base_path = result.path
-        if gaze:  # keep the target in sight where that is cheaper
+        if in_sight:  # keep the target in sight where that is cheaper
             with self.tree.timed("base_planning"):
                 base_path = self.sighted_path(i, node, base_path, point, look_object, is_valid)
         if self.log is not None:
             self.log.base_path(i, base_path)
-        if gaze:  # face the target while driving where that stays collision free
+        if in_sight:  # face the target while driving where that stays collision free
             with self.tree.timed("base_planning"):
                 base_path = gaze.face_target_path(base_path, point[:2], is_valid)
-        qs = self.gaze_drive(i, base_path, q_arrive, point) if gaze else self.timed_drive(base_path)
+        qs = self.gaze_drive(i, base_path, q_arrive, point) if in_sight else self.timed_drive(base_path)
         start_step = len(cmd.steps)
         cmd.send_q(qs)
         cmd.nav_steps.append((start_step, len(cmd.steps), look_object or ""))
