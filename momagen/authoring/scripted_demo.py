@@ -138,7 +138,7 @@ def pick_cup(run_: Run, kin: Kinematics, scene: SceneSpec, rng: np.random.Genera
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(prog="python -m momagen.demo", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m momagen.authoring.scripted_demo", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("outputs/scripted_demo"), help="output folder (files are replaced)")
     parser.add_argument("--backend", default="pybullet", help=f"simulator backend ({', '.join(available_backends())})")
     parser.add_argument("--grasp-mode", default="physical", choices=["physical", "assisted"])
