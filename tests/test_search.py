@@ -109,16 +109,19 @@ def test_sigterm_keeps_finished_demos_readable(tmp_path):
     assert json.loads((out / "stats.json").read_text())["successes"] == len(demos)
 
 
-def test_keep_failed_writes_each_failed_attempts_execution_and_video(tmp_path):
+def keep_failed_run(out, *extra: str) -> dict:
     """mimicgen at D1 replays the source's base and interpolates the arm: pick_cup attempt 0 fails in
     contact after driving, so there is an execution to keep."""
-    out = tmp_path / "failed_run"
     proc = subprocess.run([sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D1", "--seed", "0",
-                           "--method", "mimicgen", "--num-demos", "1", "--max-attempts", "1", "--keep-failed", "--video",
+                           "--method", "mimicgen", "--num-demos", "1", "--max-attempts", "1", "--keep-failed", *extra,
                            "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    stats = json.loads((out / "stats.json").read_text())
-    entry = stats["attempt_log"][0]
+    return json.loads((out / "stats.json").read_text())["attempt_log"][0]
+
+
+def test_keep_failed_writes_each_failed_attempts_execution(tmp_path):
+    out = tmp_path / "failed_run"
+    entry = keep_failed_run(out)
     assert not entry["success"] and entry["steps"] == 0  # the search backed out of what it executed
     with h5py.File(out / "failed.hdf5", "r") as f:
         attrs = dict(f["data/demo_0"].attrs)
@@ -127,6 +130,13 @@ def test_keep_failed_writes_each_failed_attempts_execution_and_video(tmp_path):
     assert steps > 30  # it drove and reached before failing
     demo = load_demo(out / "failed.hdf5")
     assert demo.num_steps == steps and demo.success is False
+    assert not (out / "failed").exists()  # videos only with --video
+
+
+@pytest.mark.slow
+def test_keep_failed_with_video_films_each_failed_attempt(tmp_path):
+    out = tmp_path / "failed_run"
+    keep_failed_run(out, "--video")
     assert (out / "failed" / "attempt_0000.mp4").stat().st_size > 10_000
 
 
