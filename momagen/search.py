@@ -57,7 +57,7 @@ class RunStats:
     method: str
     backend: str
     seed: int
-    grasp_mode: str = "physical"
+    grasp_mode: str  # "physical" or "assisted": how the backend held objects while generating
     attempts: int = 0
     successes: int = 0
     failures: Counter = field(default_factory=Counter)
