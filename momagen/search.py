@@ -22,6 +22,7 @@ import signal
 import sys
 import time
 from collections import Counter
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -225,9 +226,9 @@ def main() -> int:
     signal.signal(signal.SIGTERM, on_term)
     kin = Kinematics(task.robot)
     interrupted = False
-    failed_writer = DemoWriter(out / "failed.hdf5", info) if args.keep_failed else None
     with make_backend(args.backend, task.robot, backend_config) as backend, \
-            DemoWriter(out / "dataset.hdf5", info) as writer:
+            DemoWriter(out / "dataset.hdf5", info) as writer, \
+            (DemoWriter(out / "failed.hdf5", info) if args.keep_failed else nullcontext()) as failed_writer:
         bar = tqdm(total=args.num_demos, unit="demo", dynamic_ncols=True, file=sys.stderr)
         try:
             for i in indices:
@@ -236,8 +237,8 @@ def main() -> int:
                 t0 = time.perf_counter()
                 rng = np.random.default_rng([args.seed, i])
                 sample = sample_scene(task, args.level, rng, backend=backend)
-                log = SearchLog(recorder, f"attempts/{i:04d}", i, kin, sample.scene) if recorder is not None else None
-                attempt = Attempt(task, source_demo, phases, sample.scene, backend, kin, method, config, rng, log,
+                search_log = SearchLog(recorder, f"attempts/{i:04d}", i, kin, sample.scene) if recorder is not None else None
+                attempt = Attempt(task, source_demo, phases, sample.scene, backend, kin, method, config, rng, search_log,
                                   keep_failed=args.keep_failed)
                 t_setup = time.perf_counter() - t0
                 result = attempt.run()
@@ -255,8 +256,9 @@ def main() -> int:
                 if failed_writer is not None and not result.success and result.failed_run is not None:
                     keep_failed(failed_writer, task, i, result, out / "failed" if args.video else None, args.backend,
                                 backend_config)
-                if log is not None:
-                    log.finish(attempt.tree, result.success, result.failure, result.failure_phase, result.reason)
+                if search_log is not None:
+                    search_log.finish(attempt.tree, result.success, result.failure, result.failure_phase, result.reason,
+                                      result.tally)
                 stats.add(i, result, t_setup + time.perf_counter() - t1, vis if result.success else None)
                 if result.success:
                     bar.update(1)
@@ -266,8 +268,6 @@ def main() -> int:
             interrupted = True
         finally:
             bar.close()
-            if failed_writer is not None:
-                failed_writer.close()
             (out / "stats.json").write_text(json.dumps(stats.to_dict(), indent=2))
             if recorder is not None:
                 recorder.close()

@@ -101,15 +101,15 @@ def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, vid
     """Replay ``demo`` open loop in a new backend and evaluate ``task``'s success predicate."""
     t0 = time.perf_counter()
     backend_name = backend_name or str(demo.attrs.get("backend") or "pybullet")
-    recorded = backend_config_for(demo)
-    config = config or recorded
-    if config.grasp_mode != recorded.grasp_mode:
+    made_with = backend_config_for(demo)
+    config = config or made_with
+    if config.grasp_mode != made_with.grasp_mode:
         # Warned, not refused: replaying with the other grasp model is how a user measures what the
         # data is worth under real contacts (it is what bench_replay --grasp-mode does).
         log.warning("%s:%s was made with %s grasps and is replayed with %s grasps: where the recording relied on %s, "
                     "objects may slip or drop, and the verdict describes %s grasping, not the recording",
-                    demo.path, demo.name, recorded.grasp_mode, config.grasp_mode,
-                    "an assisted joint" if recorded.grasp_mode == "assisted" else "finger friction",
+                    demo.path, demo.name, made_with.grasp_mode, config.grasp_mode,
+                    "an assisted joint" if made_with.grasp_mode == "assisted" else "finger friction",
                     config.grasp_mode)
     checker = make_checker(task)
     writer = None

@@ -49,7 +49,7 @@ class Commander:
     """The commanded robot of one attempt in ``backend`` (see the module docstring)."""
 
     def __init__(self, task: TaskSpec, scene: SceneSpec, backend: SimBackend, config: GenerationConfig,
-                 rng: np.random.Generator, tree: SearchTree) -> None:
+                 rng: np.random.Generator, tree: SearchTree, keep_failed: bool = False) -> None:
         self.task, self.scene, self.backend, self.config, self.rng, self.tree = task, scene, backend, config, rng, tree
         self.spec = task.robot
         self.base_idx = self.spec.group_indices("base")
@@ -59,7 +59,7 @@ class Commander:
                                          if not g.endswith("gripper")])
         self.nav_steps: list[tuple[int, int, str]] = []  # (start, end, target object) per drive
         self.marks: list[Marks] = []
-        self.keep_failed = False
+        self.keep_failed = keep_failed
         self.longest_failed: Demo | None = None
         """With ``keep_failed``: the longest execution that was backed out of (or the attempt ended in)."""
 

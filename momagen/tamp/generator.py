@@ -77,8 +77,7 @@ class Attempt:
                  log: SearchLog | None = None, keep_failed: bool = False) -> None:
         self.phases, self.method, self.config, self.log = phases, method, config, log
         self.tree = SearchTree(config.max_nodes_per_attempt, config.max_seconds_per_attempt, log)
-        self.cmd = Commander(task, scene, backend, config, rng, self.tree)
-        self.cmd.keep_failed = keep_failed
+        self.cmd = Commander(task, scene, backend, config, rng, self.tree, keep_failed)
         self.source = source.SourceMotion.of(source_demo, phases, self.cmd.base_idx)
         self.navigator = Navigator(self.cmd, kin, method, self.source, log)
         self.arms = Manipulator(self.cmd, kin, method, self.source)

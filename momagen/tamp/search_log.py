@@ -21,6 +21,9 @@ The search never sees rerun: :class:`~.tree.SearchTree` calls :meth:`SearchLog.n
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Iterable, Sequence
+from pathlib import Path
 from typing import Any
 
 import networkx as nx
@@ -29,7 +32,7 @@ import numpy as np
 from momagen.io.rerun_log import Recorder
 from momagen.planning.kinematics import Kinematics
 from momagen.tamp.tree import SearchTree, tally_text
-from momagen.world.bodies import Shape
+from momagen.world.bodies import Shape, shape_bounds
 from momagen.world.robot import read_urdf_shapes
 from momagen.world.scene import SceneSpec
 
@@ -37,24 +40,21 @@ GREY, GREEN, RED, AMBER = (0.6, 0.6, 0.6, 1.0), (0.1, 0.8, 0.2, 1.0), (0.9, 0.1,
 EYE_BACK_M, EYE_UP_M = 1.6, 3.2  # the 3-D view looks down at the target from this far towards the room's centre, this high
 
 
-def shape_box(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) corners (3,) of the axis-aligned box round ``shape`` in its owner's frame."""
-    size = {"box": lambda s: np.asarray(s, float), "cylinder": lambda s: np.array([2 * s[0], 2 * s[0], s[1]]),
-            "sphere": lambda s: np.full(3, 2 * s[0])}[shape.kind](shape.size)
-    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * size / 2
-    world = corners @ shape.T_body_shape[:3, :3].T + shape.T_body_shape[:3, 3]
-    return world.min(0), world.max(0)
-
-
-def owner_boxes(shapes: dict[str, list[Shape]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def owner_boxes(shapes: Iterable[tuple[str, Sequence[Shape]]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per owner (link or body) with shapes: (centre (3,), half sizes (3,)) of the box round them all."""
     out = {}
-    for name, items in shapes.items():
+    for name, items in shapes:
         if items:
-            boxes = [shape_box(s) for s in items]
-            lo, hi = np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+            bounds = [shape_bounds(s) for s in items]
+            lo, hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
             out[name] = ((lo + hi) / 2, (hi - lo) / 2)
     return out
+
+
+@functools.cache
+def link_boxes(urdf_path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """:func:`owner_boxes` of a robot's collision shapes, read once per URDF (every attempt draws them)."""
+    return owner_boxes(read_urdf_shapes(urdf_path, "collision").items())
 
 
 def short(values: dict[str, Any] | None) -> str:
@@ -80,8 +80,8 @@ class SearchLog:
         spec = kin.spec
         self.spec = spec
         self.links: tuple[str, ...] = ()
-        self.link_boxes = owner_boxes(read_urdf_shapes(spec.urdf_path, "collision"))
-        self.body_boxes = owner_boxes({b.name: list(b.shapes) for b in scene.bodies})
+        self.link_boxes = link_boxes(spec.urdf_path)
+        self.body_boxes = owner_boxes((b.name, b.shapes) for b in scene.bodies)
         self.first_tick = self.last_tick = 0
         self.highlighted = False
         self.candidates: dict[int, list] = {}  # phase node -> its base candidates, in rank order
@@ -100,8 +100,10 @@ class SearchLog:
         self.recorder.log_robot_model(self.spec, root=f"{self.root}/robot")
         self.links = self.recorder.robot_links
 
-    def finish(self, tree: SearchTree, success: bool, failure: str | None, phase: int | None, reason: str) -> dict:
-        """The result line, the summary document and the attempt's blueprint tab; returns the tally."""
+    def finish(self, tree: SearchTree, success: bool, failure: str | None, phase: int | None, reason: str,
+               tally: dict[str, Any]) -> None:
+        """The result line, the summary document with ``tally`` (:meth:`.SearchTree.tally`) and the
+        attempt's blueprint tab."""
         self.tick()
         self._unhighlight()
         failed = tree.failed_leaves()
@@ -110,7 +112,6 @@ class SearchLog:
             if last["q"] is not None:
                 self.draw_robot(last["q"])
             self.highlight(last["pairs"], last["q"])
-        tally = tree.tally(self.scene.names)
         where = "" if phase is None else f" in phase {phase}"
         verdict = "success" if success else f"{failure}{where}"
         self.recorder.log_text(f"{self.root}/result", f"attempt {self.index}: {verdict} {reason}".strip(),
@@ -131,7 +132,6 @@ class SearchLog:
         target = self.look_target if self.look_target is not None else np.zeros(3)
         title = f"attempt {self.index} {'ok' if success else '✗ ' + str(failure)}"
         self.recorder.add_attempt_view(self.root, title, target, self.eye(target), failed=not success)
-        return tally
 
     # ------------------------------------------------------------------ nodes
     def node(self, tree: SearchTree, node: int) -> None:
@@ -230,7 +230,7 @@ class SearchLog:
             n = nodes.get(rank)
             outcome = g.nodes[n]["outcome"] if n is not None else "untried"
             colours.append({"ok": GREEN, "fail": RED, "tried": AMBER}.get(outcome, GREY))
-            first = next((g.nodes[d] for d in sorted(_descendants(g, n)) if g.nodes[d]["outcome"] == "fail"), None) \
+            first = next((g.nodes[d] for d in sorted(nx.descendants(g, n)) if g.nodes[d]["outcome"] == "fail"), None) \
                 if n is not None else None
             why = f" {first['kind']}: {first['cause']}" if first is not None else ""
             score = "source stance" if np.isinf(c.score) else f"{c.score:.2f}"
@@ -243,7 +243,3 @@ class SearchLog:
     def base_path(self, phase: int, path_xy: np.ndarray) -> None:
         self.recorder.log_path(f"{self.root}/phase{phase}/base_path",
                                np.column_stack([path_xy[:, :2], np.full(len(path_xy), 0.02)]))
-
-
-def _descendants(graph: nx.DiGraph, node: int) -> set[int]:
-    return nx.descendants(graph, node)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from momagen.world.bodies import BodySpec, Shape
+from momagen.world.bodies import BodySpec, Shape, shape_bounds, shape_half_extents
 from momagen.world.geometry import T_inv
 
 TOUCH_DISTANCE_M = 0.01
@@ -50,27 +50,10 @@ def sunflower_disc(count: int, radius_m: float) -> np.ndarray:
     return np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
 
 
-def shape_half_extents(shape: Shape) -> np.ndarray:
-    """Half extents (3,) of a shape's bounding box in its own frame (m)."""
-    if shape.kind == "box":
-        return np.asarray(shape.size, float) / 2.0
-    if shape.kind == "cylinder":
-        return np.array([shape.size[0], shape.size[0], shape.size[1] / 2.0])
-    return np.full(3, shape.size[0])
-
-
-def _aabb_in_body(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned bounds (min, max) of a shape's bounding box in the body frame."""
-    half = shape_half_extents(shape)
-    R, t = shape.T_body_shape[:3, :3], shape.T_body_shape[:3, 3]
-    extent = np.abs(R) @ half
-    return t - extent, t + extent
-
-
 def floor_height_m(body: BodySpec) -> float:
     """Height (m, body frame) of the floor of a container: the top of the highest colliding shape
     whose footprint contains the body origin; 0 if there is none."""
-    tops = [hi[2] for lo, hi in map(_aabb_in_body, (s for s in body.shapes if s.collide))
+    tops = [hi[2] for lo, hi in map(shape_bounds, (s for s in body.shapes if s.collide))
             if lo[0] <= 0.0 <= hi[0] and lo[1] <= 0.0 <= hi[1]]
     return float(max(tops)) if tops else 0.0
 
@@ -78,7 +61,7 @@ def floor_height_m(body: BodySpec) -> float:
 def bristle_shape(tool: BodySpec) -> Shape:
     """The tool's lowest colliding shape (its working end when it lies as specified)."""
     shapes = [s for s in tool.shapes if s.collide] or list(tool.shapes)
-    return min(shapes, key=lambda s: float(_aabb_in_body(s)[0][2]))
+    return min(shapes, key=lambda s: float(shape_bounds(s)[0][2]))
 
 
 def distance_to_box(points_world: np.ndarray, T_world_box: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
@@ -145,7 +128,7 @@ class Dust:
         return bool(np.any(on_bristles & (np.abs(floor_z) <= CONTACT_MARGIN_M)))
 
     def update(self, T_world_container: np.ndarray, T_world_tool: np.ndarray,
-               contacts: Sequence[tuple[np.ndarray, float]] = ()) -> int:
+               contacts: Sequence[tuple[np.ndarray, float]]) -> int:
         """Remove the markers the bristles wipe now (see the module docstring); returns how many."""
         left = ~self.state.removed
         if not self.scrubbing(T_world_container, T_world_tool, contacts) or not left.any():

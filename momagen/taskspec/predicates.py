@@ -244,18 +244,20 @@ def _finger_contacts(backend: SimBackend, name: str) -> dict[str, set[str]]:
     return {side: touching & set(arm.finger_links) for side, arm in spec.arms.items()}
 
 
-def _holders(backend: SimBackend, name: str) -> list[str]:
-    """The arms holding ``name``: every finger touching it, or (assisted grasps) attached to it."""
-    fingers = _finger_contacts(backend, name)
+def _holders(backend: SimBackend, name: str, fingers: dict[str, set[str]] | None = None) -> list[str]:
+    """The arms holding ``name``: every finger touching it (``fingers``: :func:`_finger_contacts`, read
+    if not given), or (assisted grasps) attached to it."""
+    fingers = _finger_contacts(backend, name) if fingers is None else fingers
     return [side for side, arm in backend.robot.arms.items()
             if fingers[side] == set(arm.finger_links) or backend.held_object(side) == name]
 
 
 def _not_released(backend: SimBackend, name: str) -> str:
     """Why ``name`` is not released (held, or a finger still on it), or "" when it is free of the hands."""
-    if holders := _holders(backend, name):
+    fingers = _finger_contacts(backend, name)
+    if holders := _holders(backend, name, fingers):
         return f"{name} is still held by the {' and '.join(holders)} gripper"
-    touching = sorted(link for links in _finger_contacts(backend, name).values() for link in links)
+    touching = sorted(link for links in fingers.values() for link in links)
     return f"{', '.join(touching)} still touches {name}" if touching else ""
 
 

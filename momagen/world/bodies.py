@@ -49,3 +49,18 @@ class BodySpec:
 
     def with_pose(self, T_world_body: np.ndarray) -> BodySpec:
         return replace(self, T_world_body=np.array(T_world_body, dtype=float))
+
+
+def shape_half_extents(shape: Shape) -> np.ndarray:
+    """Half extents (3,) of a shape's bounding box in its own frame (m)."""
+    if shape.kind == "box":
+        return np.asarray(shape.size, float) / 2.0
+    if shape.kind == "cylinder":
+        return np.array([shape.size[0], shape.size[0], shape.size[1] / 2.0])
+    return np.full(3, shape.size[0])
+
+
+def shape_bounds(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned bounds (min, max), each (3,), of a shape's bounding box in its owner's frame (m)."""
+    extent = np.abs(shape.T_body_shape[:3, :3]) @ shape_half_extents(shape)
+    return shape.T_body_shape[:3, 3] - extent, shape.T_body_shape[:3, 3] + extent
