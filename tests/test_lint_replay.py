@@ -239,7 +239,7 @@ def test_replay_cli_prints_the_verdict_and_writes_the_video(source, tmp_path, ca
     assert summary["success"] and summary["steps"] == ends["hold"]
     assert set(summary["final_object_poses"]) == {"cup", "crate"}
     frames = [frame for frame in imageio.get_reader(video)]  # list() trips on the reader's infinite length hint
-    assert len(frames) == ends["hold"] // 15 and frames[0].shape == (256, 256 + 384, 3)
+    assert len(frames) == ends["hold"] // 15 and frames[0].shape == (256, 3 * 256 + 384, 3)  # eyes, both wrists, third person
 
 
 def test_replay_of_an_unfinished_demo_fails(source, tmp_path, capsys):

@@ -24,7 +24,7 @@ import numpy as np
 from momagen.authoring.scripted import Grippers, IKFailed, T_world_side_grasp, actions_for, hold, solve_or_raise
 from momagen.cli import run
 from momagen.io.rerun_log import Recorder
-from momagen.io.video import SideBySideVideo
+from momagen.io.video import CAMERA_PX, SideBySideVideo
 from momagen.planning.kinematics import Kinematics
 from momagen.planning.motion import joint_ramp
 from momagen.sim_backends import BackendConfig, SimBackend, available_backends, make_backend
@@ -65,9 +65,9 @@ class Run:
 
     def record(self) -> None:
         t0 = time.perf_counter()
-        eyes = self.backend.render(self.spec.head_camera, 256, 256)
+        eyes = self.backend.render(self.spec.head_camera, CAMERA_PX, CAMERA_PX)
         if self.video is not None:
-            self.video.add(self.backend, eyes.rgb)
+            self.video.add(self.backend, {self.spec.head_camera: eyes.rgb})
         if self.recorder:
             self.recorder.set_time("sim", self.step)
             self.recorder.log_link_poses({link: self.backend.link_pose(link) for link in self.recorder.robot_links})

@@ -7,8 +7,8 @@ updated after each. Prints one verdict line and a JSON summary; exits 0 on succe
 2 on a user error (missing file, unknown task).
 
 The task comes from ``--task``, else the file's ``task_path`` attribute if that file exists, else
-its ``task`` name in ``tasks/``. With ``--video`` it writes the eyes camera (256 x 256) beside a
-third-person view that follows the base, one frame every ``--frame-every`` steps.
+its ``task`` name in ``tasks/``. With ``--video`` it writes the robot's cameras (eyes, left wrist, right wrist; 256 x 256 each)
+beside a third-person view that follows the base, one frame every ``--frame-every`` steps.
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
-"""Videos of runs: the eyes camera beside a third-person camera that keeps the robot in view."""
+"""Videos of runs: the robot's own cameras (eyes, then both wrists) beside a third-person camera
+that keeps the robot in view."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import imageio.v2 as imageio
@@ -10,7 +12,7 @@ import numpy as np
 from momagen.sim_backends import SimBackend
 from momagen.world.geometry import T_look_at
 
-EYES_PX = 256
+CAMERA_PX = 256  # each robot camera's tile (square)
 THIRD_PERSON_PX = (384, 256)
 # Third-person viewpoints in the base frame (m), tried in order: the first with a clear line of
 # sight to the robot wins, so the camera never ends up behind a wall or inside furniture.
@@ -29,20 +31,33 @@ def third_person_camera(backend: SimBackend) -> np.ndarray:
     return T_look_at(eyes[clear[0] if clear.size else 0], target)
 
 
-class SideBySideVideo:
-    """An mp4 of frames [eyes | third person]; ``add(backend)`` renders and appends one frame."""
+def robot_cameras(backend: SimBackend) -> tuple[str, ...]:
+    """Every camera of the robot, the head camera first (eyes, left wrist, right wrist for R1)."""
+    robot = backend.robot
+    return (robot.head_camera, *(c for c in robot.cameras if c != robot.head_camera))
 
-    def __init__(self, path: str | Path, fps: int) -> None:
+
+class SideBySideVideo:
+    """An mp4 of frames [camera tiles | third person]; ``add(backend)`` renders and appends one frame.
+
+    ``cameras`` are robot cameras (default :func:`robot_cameras`, resolved at the first frame), each
+    a :data:`CAMERA_PX` square tile, followed by the :data:`THIRD_PERSON_PX` view."""
+
+    def __init__(self, path: str | Path, fps: int, cameras: Sequence[str] | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.writer = imageio.get_writer(str(self.path), fps=max(1, int(fps)), macro_block_size=1)
+        self.cameras = None if cameras is None else tuple(cameras)
         self.frames = 0
 
-    def add(self, backend: SimBackend, eyes_rgb: np.ndarray | None = None) -> None:
-        if eyes_rgb is None:
-            eyes_rgb = backend.render(backend.robot.head_camera, EYES_PX, EYES_PX).rgb
+    def add(self, backend: SimBackend, rendered: dict[str, np.ndarray] | None = None) -> None:
+        """Append one frame; ``rendered`` holds camera images already rendered at :data:`CAMERA_PX`."""
+        if self.cameras is None:
+            self.cameras = robot_cameras(backend)
+        rendered = rendered or {}
+        tiles = [rendered[c] if c in rendered else backend.render(c, CAMERA_PX, CAMERA_PX).rgb for c in self.cameras]
         third = backend.render_view(third_person_camera(backend), 60.0, *THIRD_PERSON_PX).rgb
-        self.writer.append_data(np.concatenate([eyes_rgb, third], axis=1))
+        self.writer.append_data(np.concatenate([*tiles, third], axis=1))
         self.frames += 1
 
     def close(self) -> None:
