@@ -1,2 +1,8 @@
-"""Empty by design: dataset exports for training pipelines (robomimic-ready ``next_obs`` and
-``mask/``, LeRobot v3) come here (issue 17)."""
+"""Dataset exports for training pipelines: robomimic-complete HDF5 (``next_obs``, ``dones``,
+``rewards``, ``mask/train`` and ``mask/valid``) and the LeRobotDataset v3.0 layout
+(``python -m momagen.export``)."""
+
+from momagen.export.lerobot import LeRobotSummary, export_lerobot
+from momagen.export.robomimic import RobomimicSummary, complete_for_robomimic, split_demos
+
+__all__ = ["LeRobotSummary", "RobomimicSummary", "complete_for_robomimic", "export_lerobot", "split_demos"]

@@ -21,6 +21,8 @@ Field reference (every field is checked; unknown fields are errors)::
       D1: {objects: {cup: {surface: dining_table/top, yaw_deg: 180}}}  # anywhere on a surface
       D2: {extends: D1, floor_obstacles: {...}, clutter: {...}}     # see momagen.taskspec.randomize
     sim: {physics_hz: 120}                 # optional BackendConfig overrides the task needs
+    pointcloud_crop: {min: [-0.5, -1.0, -0.1], max: [1.5, 1.0, 2.0]}  # optional: point-cloud box (m) in the
+                                           # robot base frame (momagen.obs.pointcloud); this is the default
     source_demo: source_demo.hdf5
     annotation:
       phases:                              # temporally ordered
@@ -57,6 +59,9 @@ RETRACT_TYPES = ("no_retract", "retract_to_canonical_pose", "retract_to_canonica
                  "retract_to_start_of_arm_mp")
 PHASE_TYPES = ("uncoordinated", "coordinated")
 ROBOT_FRAME = "robot"
+DEFAULT_POINTCLOUD_CROP = ((-0.5, -1.0, -0.1), (1.5, 1.0, 2.0))
+"""(min, max) corners (m) in the robot base frame of the point-cloud crop box of a task without
+``pointcloud_crop``: the floor ahead of the robot out to 1.5 m, 1 m to either side, up to 2 m."""
 
 
 @dataclass(frozen=True)
@@ -116,6 +121,8 @@ class TaskSpec:
     source_demo: Path
     phases: tuple[Phase, ...]
     sim: dict[str, Any] = field(default_factory=dict)
+    pointcloud_crop: tuple[tuple[float, float, float], tuple[float, float, float]] = DEFAULT_POINTCLOUD_CROP
+    """(min, max) corners (m) of the point-cloud crop box in the robot base frame."""
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
 
     @property
@@ -168,7 +175,7 @@ def _mapping(path: Path, fld: str, value: Any, allowed: set[str], required: set[
 
 def _parse(path: Path, data: Any) -> TaskSpec:
     top = _mapping(path, "", data, {"name", "description", "robot", "scene", "robot_start", "objects", "success",
-                                     "randomization", "source_demo", "annotation", "sim"},
+                                     "randomization", "source_demo", "annotation", "sim", "pointcloud_crop"},
                    {"name", "robot", "scene", "objects", "success", "randomization", "annotation"})
     robot = load_robot(top["robot"]) if isinstance(top["robot"], str) else None
     if robot is None:
@@ -225,10 +232,28 @@ def _parse(path: Path, data: Any) -> TaskSpec:
     phases = _parse_annotation(top["annotation"], full_scene, tuple(names), path)
     sim = _mapping(path, "sim", top.get("sim", {}), {f.name for f in fields(BackendConfig)})
     BackendConfig.from_dict(sim, where=str(path))  # validates the values, naming the field
+    crop = _parse_crop(path, top.get("pointcloud_crop"))
     demo = path.parent / str(top.get("source_demo", "source_demo.hdf5"))
     return TaskSpec(name=str(top["name"]), description=str(top.get("description", "")), path=path.resolve(),
                     robot=robot, scene=full_scene, objects=tuple(names), placements=placements, success=success,
-                    randomization=randomization, source_demo=demo.resolve(), phases=phases, sim=dict(sim), raw=top)
+                    randomization=randomization, source_demo=demo.resolve(), phases=phases, sim=dict(sim),
+                    pointcloud_crop=crop, raw=top)
+
+
+def _parse_crop(path: Path, raw: Any) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    if raw is None:
+        return DEFAULT_POINTCLOUD_CROP
+    box = _mapping(path, "pointcloud_crop", raw, {"min", "max"}, {"min", "max"})
+    corners = []
+    for key in ("min", "max"):
+        v = box[key]
+        if not (isinstance(v, list) and len(v) == 3):
+            raise _fail(path, f"pointcloud_crop.{key}", f"expected [x, y, z] in m in the robot base frame, got {v!r}")
+        corners.append(tuple(_num(path, f"pointcloud_crop.{key}", c) for c in v))
+    lo, hi = corners
+    if not all(a < b for a, b in zip(lo, hi)):
+        raise _fail(path, "pointcloud_crop", f"min {list(lo)} must be below max {list(hi)} on every axis")
+    return lo, hi  # type: ignore[return-value]
 
 
 def _parse_annotation(raw: Any, scene: SceneSpec, objects: tuple[str, ...], path: Path) -> tuple[Phase, ...]:

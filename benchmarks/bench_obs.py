@@ -1,0 +1,112 @@
+"""Observation rendering from states (``momagen.render_obs``), printed as one JSON object.
+
+    python benchmarks/bench_obs.py [DATASET.hdf5] [--size 128] [--points 4096] [--every 8] [--frames 20]
+
+On pick_cup's source demo by default (654 steps in the apartment), at the settings users run:
+
+* ``ms_per_frame``: restoring one recorded state and rendering eyes, left_wrist and right_wrist at
+  ``size`` x ``size`` with RGB, depth and segmentation (mean over ``--frames`` steps spread over
+  the demo, one process);
+* ``ms_pointcloud``: fusing those three images in the base frame, cropping and farthest-point
+  sampling to ``--points`` (same frames);
+* ``frames_per_s``: ``{"1": ..., "2": ...}``, whole ``render_dataset`` runs (images and point
+  cloud, every ``--every``-th step, process start-up and writing included) with 1 and 2 workers,
+  and ``speedup_2_workers``;
+* ``bytes_per_frame``: compressed bytes on disk per rendered frame (three cameras' RGB, depth and
+  segmentation plus the point cloud), ``bytes_per_frame_by_key`` per ``obs/`` key (the cameras'
+  keys summed over cameras), ``bytes_per_demo``: that times the demo's steps (every step rendered).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import h5py  # noqa: E402
+import numpy as np  # noqa: E402
+
+from momagen.io.demos import load_demo  # noqa: E402
+from momagen.io.replay import task_for_demo  # noqa: E402
+from momagen.obs import RenderSettings, StateRenderer, fuse, read_states, render_dataset  # noqa: E402
+
+SOURCE_DEMO = Path(__file__).resolve().parents[1] / "tasks" / "pick_cup" / "source_demo.hdf5"
+CAMERAS = ("eyes", "left_wrist", "right_wrist")
+
+
+def time_frames(path: Path, size: int, points: int, frames: int) -> tuple[float, float, int]:
+    """Mean ms per frame of rendering and of the point cloud, and the demo's steps."""
+    demo = load_demo(path, 0)
+    task = task_for_demo(demo)
+    states = read_states(path, demo.name)
+    steps = np.linspace(0, len(states) - 1, frames).round().astype(int)
+    render_s = cloud_s = 0.0
+    with StateRenderer(demo, states, task.robot) as renderer:
+        renderer.render(int(steps[0]), CAMERAS, size)  # first render builds the renderer's caches
+        for step in steps.tolist():
+            t0 = time.perf_counter()
+            images = renderer.render(step, CAMERAS, size)
+            t1 = time.perf_counter()
+            fuse([(images[c], task.robot.cameras[c].far) for c in CAMERAS], renderer.T_world_base(),
+                 task.pointcloud_crop, points)
+            t2 = time.perf_counter()
+            render_s += t1 - t0
+            cloud_s += t2 - t1
+    return 1e3 * render_s / frames, 1e3 * cloud_s / frames, len(states)
+
+
+def storage(path: Path) -> tuple[int, dict[str, int]]:
+    """Rendered frames and stored bytes per ``obs/`` key (cameras summed) of a rendered file."""
+    by_key: dict[str, int] = {}
+    frames = 0
+    with h5py.File(path, "r") as f:
+        for g in f["data"].values():
+            frames += len(g["obs_steps"])
+            for key, ds in g["obs"].items():
+                kind = key if key.startswith("pointcloud_") else key.rsplit("_", 1)[-1]
+                if kind in ("rgb", "depth", "seg") or key.startswith("pointcloud_"):
+                    by_key[kind] = by_key.get(kind, 0) + ds.id.get_storage_size()
+    return frames, by_key
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("dataset", type=Path, nargs="?", default=SOURCE_DEMO)
+    parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--points", type=int, default=4096)
+    parser.add_argument("--every", type=int, default=8, help="steps between frames of the whole-dataset runs")
+    parser.add_argument("--frames", type=int, default=20, help="frames timed for ms_per_frame and ms_pointcloud")
+    args = parser.parse_args()
+    ms_frame, ms_cloud, steps = time_frames(args.dataset, args.size, args.points, args.frames)
+    settings = RenderSettings(cameras=CAMERAS, size=args.size, every=args.every, points=args.points)
+    fps: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for workers in (1, 2):
+            out = Path(tmp) / f"rendered_{workers}.hdf5"
+            t0 = time.perf_counter()
+            render_dataset(args.dataset, out, settings, workers=workers, progress=False)
+            elapsed = time.perf_counter() - t0
+            frames, by_key = storage(out)
+            fps[str(workers)] = frames / elapsed
+    per_frame = {k: v / frames for k, v in sorted(by_key.items())}
+    bytes_per_frame = sum(per_frame.values())
+    print(json.dumps({"dataset": str(args.dataset), "size": args.size, "points": args.points,
+                      "ms_per_frame": round(ms_frame, 2), "ms_pointcloud": round(ms_cloud, 2),
+                      "ms_frame_and_pointcloud": round(ms_frame + ms_cloud, 2),
+                      "frames_per_s": {k: round(v, 2) for k, v in fps.items()},
+                      "speedup_2_workers": round(fps["2"] / fps["1"], 2),
+                      "bytes_per_frame": round(bytes_per_frame), "bytes_per_frame_by_key": {
+                          k: round(v) for k, v in per_frame.items()},
+                      "demo_steps": steps, "bytes_per_demo": round(bytes_per_frame * steps),
+                      "frames_rendered_per_run": frames}))
+
+
+if __name__ == "__main__":
+    main()
