@@ -4,8 +4,9 @@ PY_SYS ?= python3.11
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+LEARN_STAMP := $(VENV)/.installed-learn
 
-.PHONY: demo scripted-demo test test-all setup system-deps bench lint
+.PHONY: demo scripted-demo test test-all setup learn system-deps bench lint
 
 # The main job on the default task: 2 new put_dishes_away demos from its one source demo, with a
 # rerun recording of the search (outputs/put_dishes_away/D0/<time>/; a few minutes on 2 cores).
@@ -16,11 +17,11 @@ demo: setup
 scripted-demo: setup
 	$(PY) -m momagen.authoring.scripted_demo --out outputs/scripted_demo
 
-test: setup lint
+test: setup learn lint
 	$(PY) -m pytest -q
 
 # Every test, including the long ones marked `slow`.
-test-all: setup lint
+test-all: setup learn lint
 	$(PY) -m pytest -q -m ""
 
 lint: setup
@@ -30,6 +31,14 @@ bench: setup
 	$(PY) benchmarks/bench_core.py
 
 setup: system-deps $(STAMP)
+
+# The `learn` extra (robomimic 0.3.0 and torch, ~5.7 GB, from the package registry) for the tests of
+# momagen.learn; `make demo` does not need it.
+learn: setup $(LEARN_STAMP)
+
+$(LEARN_STAMP): setup.cfg pyproject.toml
+	$(PY) -m pip install -q -e ".[dev,learn]"
+	touch $(LEARN_STAMP)
 
 # open3d needs libusb-1.0 at import time; a fresh Debian machine does not have it.
 system-deps:

@@ -1,2 +1,4 @@
-"""Empty by design: policy learning on generated data and its closed-loop evaluation come here
-(issue 18)."""
+"""Policy learning on generated data (issue 18). So far: robomimic 0.3.0 training with rollouts in a
+momagen task, :mod:`momagen.learn.robomimic_env` (``MomagenEnv``, ``register``) and the command
+``python -m momagen.learn.train_robomimic``. Both need the ``learn`` extra (robomimic, torch), so
+nothing is imported here: ``import momagen.learn`` works without it."""
