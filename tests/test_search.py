@@ -15,7 +15,6 @@ import pytest
 
 from momagen.io.demos import list_demos, load_demo
 from momagen.io.replay import backend_config_for, replay_demo
-from momagen.tamp.config import GenerationConfig
 from momagen.taskspec.task import load_task
 
 SEARCH = [sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D0"]
@@ -42,7 +41,7 @@ def test_outputs_and_stats(small_run):
     assert set(stats["time"]["by_component"]) == {"base_sampling", "base_planning", "arm_ik", "arm_planning",
                                                   "simulation", "other"}
     assert 0.0 <= stats["visibility_nav"]["mean"] <= 1.0 and len(stats["visibility_nav"]["per_demo"]) == 2
-    mode = GenerationConfig().grasp_mode  # how the objects were held is on the stats and on every dataset
+    mode = "physical"  # pick_cup's objects are held by friction (the default), and that is on the stats and on every dataset
     assert stats["grasp_mode"] == mode
     with h5py.File(small_run / "dataset.hdf5", "r") as f:
         assert f.attrs["task"] == "pick_cup" and f.attrs["level"] == "D0" and f.attrs["method"] == "momagen"

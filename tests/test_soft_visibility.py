@@ -33,7 +33,7 @@ def runs():
     phases = source.segment_source(demo, task)
     kin = Kinematics(task.robot)
     out = {}
-    with make_backend("pybullet", task.robot, task.backend_config()) as backend:
+    with make_backend("pybullet", task.robot, task.backend_config(**GenerationConfig().backend_overrides())) as backend:
         for weight in (3.0, 0.0):
             config = replace(GenerationConfig(), route_hidden_weight=weight)
             attempt = Attempt(task, demo, phases, scene, backend, kin, get_method("momagen"), config,

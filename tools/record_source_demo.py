@@ -1,6 +1,6 @@
 """Record a task's source demo with the scripted operator (no human teleoperator is available here).
 
-    python tools/record_source_demo.py --task pick_cup [--seed 0] [--grasp-mode assisted] [--script FILE]
+    python tools/record_source_demo.py --task pick_cup [--seed 0] [--grasp-mode physical|assisted] [--script FILE]
     python tools/record_source_demo.py --all
 
 The demos shipped in ``tasks/<name>/source_demo.hdf5`` were made with this tool, not by a person:
@@ -73,7 +73,7 @@ def phases_with_steps(task: TaskSpec, marks: list[dict[str, tuple[int, int]]]) -
     return tuple(out)
 
 
-def record(task_name: str, seed: int, grasp_mode: str, script_path: Path | None = None) -> dict:
+def record(task_name: str, seed: int, grasp_mode: str = "", script_path: Path | None = None) -> dict:
     task = load_task(task_name)
     script = load_script(task.name, script_path)
     config = task.backend_config(**GenerationConfig(grasp_mode=grasp_mode).backend_overrides())  # the generator's physics
@@ -119,7 +119,8 @@ def main() -> int:
     parser.add_argument("--task", help=f"one of {', '.join(available_tasks())}")
     parser.add_argument("--all", action="store_true", help="record every task that has a script")
     parser.add_argument("--seed", type=int, default=0, help="seed of the operator's hesitations and noise")
-    parser.add_argument("--grasp-mode", default="assisted", choices=["physical", "assisted"])
+    parser.add_argument("--grasp-mode", default="", choices=["physical", "assisted"],
+                        help="default: the task's (sim: grasp_mode in task.yaml; physical unless it says otherwise)")
     parser.add_argument("--script", type=Path, default=None,
                         help="operator script (default tools/source_demos/<task>.py); see README, 'Operator scripts'")
     args = parser.parse_args()

@@ -1,6 +1,6 @@
 """Keyboard teleoperation in the PyBullet GUI, recording demos in momagen's format.
 
-    python tools/teleop.py --task pick_cup [--out my_demo.hdf5] [--grasp-mode assisted]
+    python tools/teleop.py --task pick_cup [--out my_demo.hdf5] [--grasp-mode physical|assisted]
 
 Needs a display. The keys are listed in :mod:`momagen.authoring.teleop` (and printed at start): drive the
 base with W/A/S/D/Q/E, jog the selected hand with I/K/J/L/U/O (rotations Z/X/C/V/B/N), pick the
@@ -26,6 +26,7 @@ from momagen.errors import MomagenError
 from momagen.io.demos import DatasetInfo, DemoWriter, StepRecorder, scene_to_dict
 from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
+from momagen.tamp.config import GenerationConfig
 from momagen.taskspec.task import available_tasks, load_task
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,12 +36,13 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", required=True, help=f"one of {', '.join(available_tasks())}")
     parser.add_argument("--out", type=Path, default=Path("teleop_demos.hdf5"))
-    parser.add_argument("--grasp-mode", default="assisted", choices=["physical", "assisted"])
+    parser.add_argument("--grasp-mode", default="", choices=["physical", "assisted"],
+                        help="default: the task's (sim: grasp_mode in task.yaml; physical unless it says otherwise)")
     args = parser.parse_args()
     if not os.environ.get("DISPLAY"):
         raise MomagenError("tools/teleop.py needs a display (DISPLAY is not set); record on a desktop machine")
     task = load_task(args.task)
-    config = task.backend_config(grasp_mode=args.grasp_mode, gui=True)
+    config = task.backend_config(**GenerationConfig(grasp_mode=args.grasp_mode).backend_overrides(), gui=True)
     print(teleop.__doc__)
     with make_backend("pybullet", task.robot, config) as backend:
         backend.load_scene(task.scene)

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from momagen.errors import SpecError, read_yaml
+from momagen.sim_backends.base import GRASP_MODES
 
 
 @dataclass(frozen=True)
@@ -63,8 +64,17 @@ class GenerationConfig:
     replay_check: bool = True
     """Re-run every successful demo open loop from its initial state and keep that run: the dataset
     then replays exactly (a saved-and-restored search run can differ slightly from a plain one)."""
-    grasp_mode: str = "assisted"
-    """Grasp model of the backend while generating (see BackendConfig)."""
+    grasp_mode: str = ""
+    """Grasp model of the backend while generating (see BackendConfig): ``physical`` (objects held
+    by finger friction and force) or ``assisted`` (a fixed joint once both fingers touch, like
+    OmniGibson's assisted grasping). Empty: the task's own (``sim: {grasp_mode: ...}`` in its
+    ``task.yaml``), which is ``physical`` unless the task says otherwise."""
+    contact_erp: float = 0.1
+    """Contact error reduction of the backend while generating and recording source demos (see
+    BackendConfig, whose default is 0.5). With friction grasps at 0.5, a squeezed plate rim pushed
+    back out of the fingers' penetration jumps out of the pinch as the base starts to drive
+    (put_dishes_away's recording lost both plates at 1 of 3 operator seeds; at 0.1, 0 of 3, and
+    pick_cup and tidy_table recorded at 3 of 3 seeds with either)."""
     solver_iterations: int = 100
     """Constraint-solver iterations of the backend while generating and recording source demos (see
     BackendConfig, whose default is 20). The joint motors are solved by the same iterations, and
@@ -79,7 +89,10 @@ class GenerationConfig:
 
     def backend_overrides(self) -> dict[str, Any]:
         """The BackendConfig settings this config fixes for generation."""
-        return {"grasp_mode": self.grasp_mode, "solver_iterations": self.solver_iterations}
+        out: dict[str, Any] = {"solver_iterations": self.solver_iterations, "contact_erp": self.contact_erp}
+        if self.grasp_mode:
+            out["grasp_mode"] = self.grasp_mode
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -109,4 +122,7 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
             raise SpecError(where, key, f"expected a {kind.__name__} like {default!r}, got {value!r}")
         if isinstance(value, (int, float)) and not isinstance(value, bool) and (not math.isfinite(value) or value < 0):
             raise SpecError(where, key, f"must be a non-negative number, got {value!r}")
+    if data.get("grasp_mode", "") not in ("", *GRASP_MODES):
+        raise SpecError(where, "grasp_mode", f"must be one of {', '.join(GRASP_MODES)} (or empty: the task's), "
+                                             f"got {data['grasp_mode']!r}")
     return GenerationConfig(**data)

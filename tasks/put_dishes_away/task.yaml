@@ -16,8 +16,13 @@ randomization:
     extends: D1
     floor_obstacles: {count: [1, 4], distance_m: [0.1, 1.0], near: plate_a, kinds: [chair, box, plant_pot, bin]}
     clutter: {count: [1, 3], within_m: 0.45, near: plate_a, kinds: [bottle, book, box]}
-# Thin plates stacked three high need a finer physics step than the 60 Hz default.
-sim: {physics_hz: 120}
+# Thin plates stacked three high need a finer physics step than the 60 Hz default. Assisted grasps: the
+# operator's recording holds both plates by friction (3 of 3 operator seeds), but the generator's
+# motions do not: with physical grasps D0 attempts 0-4 (seed 0) all failed, plate_a or plate_b slipping
+# out of the rim pinch in 65 of the search's executions (arm paths to a pregrasp, the move to the
+# driving pose, the gaze while driving; attempt 2 the same with arm_speed 0.25 and drive_speed
+# 0.4); see the README, "Grasping".
+sim: {physics_hz: 120, grasp_mode: assisted}
 source_demo: source_demo.hdf5
 # Steps below are written by tools/record_source_demo.py from the recorded demo.
 annotation:
@@ -33,4 +38,4 @@ annotation:
       right: null
     - type: uncoordinated
       left: null
-      right: {object_ref: plate_b, attached_obj: plate_a, mp_end_step: 2108, subtask_term_step: 2443, retract_type: retract_to_start_of_arm_mp, symmetric_object: true}
+      right: {object_ref: plate_b, attached_obj: plate_a, mp_end_step: 2108, subtask_term_step: 2442, retract_type: retract_to_start_of_arm_mp, symmetric_object: true}
