@@ -3,14 +3,19 @@
     python -m momagen.search --task put_dishes_away [--level D0|D1|D2] [--num-demos N]
         [--max-attempts M] [--seed S] [--method NAME] [--backend NAME] [--config FILE]
         [--out DIR] [--rerun] [--keep-failed [--video]] [--attempt I] [--list-methods]
+        [--obs [rgb,depth,seg,pointcloud] [--obs-cameras CAM ...] [--obs-size PX] [--obs-every K]
+         [--obs-points N] [--obs-voxel M]]
 
 Writes ``DIR/dataset.hdf5`` (robomimic layout, every successful demo flushed as it completes),
 ``DIR/stats.json`` (success rate, visibility, failures by class, time by component, each attempt's
 failures tallied by cause) and, with ``--rerun``, ``DIR/search.rrd`` (one blueprint tab per attempt;
 ``python -m momagen.explain DIR`` prints the same summaries). With ``--keep-failed`` each failed
 attempt's longest execution goes to ``DIR/failed.hdf5`` (and with ``--video`` to
-``DIR/failed/attempt_<i>.mp4``). Attempt ``i`` uses the generator ``default_rng([seed, i])``
-for everything it samples, so ``--attempt i`` re-runs that one attempt alone.
+``DIR/failed/attempt_<i>.mp4``). With ``--obs`` every kept demo also gets the camera images and
+point cloud that ``python -m momagen.render_obs`` would add (the same keys and values, by
+:func:`momagen.obs.render_group`), rendered from its states right after it is written and flushed
+with them; an interruption while rendering removes that demo. Attempt ``i`` uses the generator
+``default_rng([seed, i])`` for everything it samples, so ``--attempt i`` re-runs that one attempt alone.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import sys
 import time
 from collections import Counter
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 
@@ -32,8 +37,9 @@ from tqdm import tqdm
 
 from momagen.cli import run
 from momagen.errors import MomagenError, UnknownNameError
-from momagen.io.demos import DatasetInfo, Demo, DemoWriter, StepRecorder, load_demo, scene_from_data, scene_to_dict
+from momagen.io.demos import DatasetInfo, Demo, DemoWriter, StepRecorder, load_demo, read_attrs, scene_from_data, scene_to_dict
 from momagen.io.replay import replay_demo
+from momagen.obs import CAMERAS, MODALITIES, VOXEL_M, RenderSettings, check_cameras, render_group
 from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import BackendConfig, SimBackend, available_backends, make_backend
 from momagen.tamp import source, visibility
@@ -137,6 +143,27 @@ def keep_failed(writer: DemoWriter, task: TaskSpec, index: int, result: AttemptR
         replay_demo(run_, task, backend, video=video_dir / f"attempt_{index:04d}.mp4", config=backend_config)
 
 
+OBS_FLAGS = {"modalities": "--obs", "cameras": "--obs-cameras", "size": "--obs-size", "every": "--obs-every",
+             "points": "--obs-points", "voxel_m": "--obs-voxel"}
+
+
+def render_kept(writer: DemoWriter, name: str, demo: Demo, task: TaskSpec, settings: RenderSettings) -> None:
+    """Render the observations of demo ``name``, just appended by ``writer``, into its group and flush.
+
+    If that fails or is interrupted, the demo is removed again (and flushed), so that the file never
+    holds a demo whose observations are incomplete; the error is re-raised."""
+    data = writer.file["data"]
+    try:
+        render_group(data[name], replace(demo, attrs=read_attrs(data.attrs), name=name, path=writer.path), task,
+                     settings)
+    except BaseException:
+        data.attrs["total"] = int(data.attrs["total"]) - demo.num_steps
+        del data[name]
+        writer.file.flush()
+        raise
+    writer.file.flush()
+
+
 def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]]) -> dict:
     phases = []
     for phase, mark in zip(task.phases, marks):
@@ -181,6 +208,19 @@ def main() -> int:
     parser.add_argument("--first-attempt", type=int, default=0,
                         help="index of the first attempt (to split one seed's attempts across processes)")
     parser.add_argument("--list-methods", action="store_true", help="print each method's constraints and exit")
+    obs = parser.add_argument_group(
+        "observations", "render each kept demo's camera observations into dataset.hdf5 as it is written: the keys "
+                        "of python -m momagen.render_obs (obs/<camera>_rgb, _depth, _seg, obs/pointcloud_*, obs_steps)")
+    obs.add_argument("--obs", nargs="?", const="rgb,depth,seg", default=None, metavar="LIST",
+                     help=f"comma-separated, of {','.join(MODALITIES)} (no LIST: rgb,depth,seg), "
+                          "e.g. --obs rgb,depth,seg,pointcloud")
+    obs.add_argument("--obs-cameras", nargs="+", default=list(CAMERAS), metavar="CAM",
+                     help="robot cameras (default: all three)")
+    obs.add_argument("--obs-size", type=int, default=128, metavar="PX", help="image width and height (default 128)")
+    obs.add_argument("--obs-every", type=int, default=1, metavar="K", help="render every K-th step (default 1: all)")
+    obs.add_argument("--obs-points", type=int, default=4096, metavar="N", help="points per point cloud (default 4096)")
+    obs.add_argument("--obs-voxel", type=float, default=VOXEL_M, metavar="M",
+                     help=f"point-cloud voxel (m) before farthest-point sampling (default {VOXEL_M}; 0: none)")
     args = parser.parse_args()
     if args.list_methods:
         print(list_methods())
@@ -189,7 +229,17 @@ def main() -> int:
         parser.error("--task is required")
     if args.video and not args.keep_failed:
         parser.error("--video needs --keep-failed (it films the failed attempts)")
+    obs_options = [flag for flag in OBS_FLAGS.values() if flag != "--obs"
+                   and getattr(args, flag[2:].replace("-", "_")) != parser.get_default(flag[2:].replace("-", "_"))]
+    if args.obs is None and obs_options:
+        parser.error(f"{obs_options[0]} needs --obs (it says how the kept demos' observations are rendered)")
     task = load_task(args.task)
+    obs_settings = None
+    if args.obs is not None:
+        obs_settings = RenderSettings.from_modalities(
+            args.obs, OBS_FLAGS, cameras=tuple(args.obs_cameras), size=args.obs_size, every=args.obs_every,
+            points=args.obs_points, voxel_m=args.obs_voxel)
+        check_cameras(task.robot, obs_settings.cameras)
     if args.level not in LEVELS:
         raise UnknownNameError("level", args.level, LEVELS)
     if args.backend not in available_backends():
@@ -229,6 +279,9 @@ def main() -> int:
     with make_backend(args.backend, task.robot, backend_config) as backend, \
             DemoWriter(out / "dataset.hdf5", info) as writer, \
             (DemoWriter(out / "failed.hdf5", info) if args.keep_failed else nullcontext()) as failed_writer:
+        if obs_settings is not None:
+            writer.file["data"].attrs["render_obs"] = obs_settings.record(task.pointcloud_crop)
+            writer.file.flush()
         bar = tqdm(total=args.num_demos, unit="demo", dynamic_ncols=True, file=sys.stderr)
         try:
             for i in indices:
@@ -252,7 +305,9 @@ def main() -> int:
                                                None, result.steps, result.seconds, failure_phase=len(phases),
                                                tally=result.tally, failed_run=result.demo)
                     else:
-                        writer.append(demo)
+                        name = writer.append(demo)
+                        if obs_settings is not None:
+                            render_kept(writer, name, demo, task, obs_settings)
                 if failed_writer is not None and not result.success and result.failed_run is not None:
                     keep_failed(failed_writer, task, i, result, out / "failed" if args.video else None, args.backend,
                                 backend_config)

@@ -1,4 +1,5 @@
-"""Observation rendering from states (momagen.obs, ``python -m momagen.render_obs``) on pick_cup's source demo.
+"""Observation rendering from states (momagen.obs, ``python -m momagen.render_obs``) on pick_cup's source demo,
+and while generating (``python -m momagen.search --obs``).
 
 Small images (32-64 px) and few frames (``--every``) keep the file fast; the geometry check uses
 the demo's recorded cup pose and the cup's primitives from its scene description."""
@@ -21,7 +22,7 @@ from momagen.cli import run
 from momagen.errors import SpecError
 from momagen.io.demos import T_from_pose7, load_demo
 from momagen.io.replay import scene_for_demo, task_for_demo
-from momagen.obs import RenderSettings, StateRenderer, fuse, read_states, render_dataset
+from momagen.obs import VOXEL_M, RenderSettings, StateRenderer, fuse, read_states, render_dataset, voxel_representatives
 from momagen.obs import dataset as obs_dataset
 from momagen.obs.dataset import main
 from momagen.taskspec.task import DEFAULT_POINTCLOUD_CROP, load_task
@@ -92,12 +93,18 @@ def test_points_labelled_cup_lie_on_the_cup_surface(rendered: Path, kin) -> None
     assert checked >= 5, f"the cup was seen in only {checked} rendered frames"
 
 
-def test_point_cloud_respects_the_crop_box_and_pads_by_repeating() -> None:
+def _camera_images(step: int, size: int):
+    """pick_cup's task, its source demo's camera images at ``step`` (with each camera's far plane) and
+    the base pose there."""
     demo = load_demo(SOURCE)
     task = task_for_demo(demo)
     with StateRenderer(demo, read_states(SOURCE, demo.name), task.robot) as renderer:
-        images = [(img, task.robot.cameras[c].far) for c, img in renderer.render(460, CAMERAS, 32).items()]
-        T_world_base = renderer.T_world_base()
+        images = [(img, task.robot.cameras[c].far) for c, img in renderer.render(step, CAMERAS, size).items()]
+        return task, images, renderer.T_world_base()
+
+
+def test_point_cloud_respects_the_crop_box_and_pads_by_repeating() -> None:
+    task, images, T_world_base = _camera_images(460, 32)
     lo, hi = np.array([0.3, -0.5, 0.6]), np.array([1.2, 0.5, 1.0])  # around the table top ahead
     cloud = fuse(images, T_world_base, (lo, hi), 200)
     assert cloud.xyz_base.shape == (200, 3) and cloud.xyz_base.dtype == np.float32
@@ -110,6 +117,33 @@ def test_point_cloud_respects_the_crop_box_and_pads_by_repeating() -> None:
     np.testing.assert_array_equal(tiny.xyz_base[m:2 * m], tiny.xyz_base[:m])  # repeated in order
     empty = fuse(images, T_world_base, (np.array([10.0, 10.0, 10.0]), np.array([11.0, 11.0, 11.0])), 8)
     assert np.all(empty.seg == -1) and np.all(empty.xyz_base == 0)
+
+
+def test_voxel_representatives_keep_the_first_point_of_each_voxel() -> None:
+    p = np.array([[0.012, 0.0, 0.0], [0.001, 0.001, 0.0], [0.004, 0.004, 0.004], [0.011, 0.003, 0.0],
+                  [0.0, 0.0, 0.006], [0.002, 0.0, 0.0]])
+    # 5 mm voxels from the origin: {1, 2, 5} share (0, 0, 0), {0, 3} share (2, 0, 0), 4 is (0, 0, 1)
+    np.testing.assert_array_equal(voxel_representatives(p, np.zeros(3), 0.005), [0, 1, 4])
+    np.testing.assert_array_equal(voxel_representatives(p[::-1], np.zeros(3), 0.005), [0, 1, 2])
+
+
+def test_voxel_thinning_then_fps_and_its_fallback() -> None:
+    task, images, T_world_base = _camera_images(460, 64)
+    crop = task.pointcloud_crop
+    every_point = fuse(images, T_world_base, crop, 400, voxel_m=0.0)
+    thinned = fuse(images, T_world_base, crop, 400)  # VOXEL_M
+    assert thinned.xyz_base.shape == (400, 3) and len(np.unique(thinned.xyz_base, axis=0)) == 400
+    assert not np.array_equal(thinned.xyz_base, every_point.xyz_base)
+    # every thinned point is one of the back-projected pixels, with that pixel's colour and label
+    pixels = fuse(images, T_world_base, crop, 100_000, voxel_m=0.0)  # all cropped points (repeated)
+    index = {tuple(p): i for i, p in enumerate(pixels.xyz_base.tolist())}
+    rows = [index[tuple(p)] for p in thinned.xyz_base.tolist()]
+    np.testing.assert_array_equal(pixels.rgb[rows], thinned.rgb)
+    np.testing.assert_array_equal(pixels.seg[rows], thinned.seg)
+    # fewer occupied voxels than points asked for: sampled from every cropped point instead
+    coarse = fuse(images, T_world_base, crop, 400, voxel_m=0.5)
+    np.testing.assert_array_equal(coarse.xyz_base, every_point.xyz_base)
+    np.testing.assert_array_equal(coarse.seg, every_point.seg)
 
 
 # ------------------------------------------------------------------------------------------ the file
@@ -137,6 +171,7 @@ def test_keys_shapes_and_dtypes(rendered: Path) -> None:
         np.testing.assert_array_equal(g["obs_steps"][()], np.arange(0, g["states"].shape[0], EVERY))
         settings = json.loads(f["data"].attrs["render_obs"])
         assert settings["every"] == EVERY and settings["crop_base"] == [list(c) for c in DEFAULT_POINTCLOUD_CROP]
+        assert settings["voxel_m"] == VOXEL_M and settings["points"] == POINTS
 
 
 def test_every_k_stores_the_frames_of_those_steps(rendered: Path, tmp_path: Path) -> None:
@@ -157,6 +192,14 @@ def test_only_the_asked_modalities_are_written(tmp_path: Path) -> None:
     with h5py.File(out) as f:
         added = {k for k in f["data/demo_0/obs"] if k.endswith(("_rgb", "_depth", "_seg")) or "pointcloud" in k}
     assert added == {"left_wrist_depth"}
+
+
+def test_the_voxel_option_is_recorded(tmp_path: Path) -> None:
+    out = tmp_path / "cloud.hdf5"
+    assert render(out, SOURCE, "--size", 32, "--every", 300, "--pointcloud", 64, "--voxel", 0)[0] == 0
+    with h5py.File(out) as f:
+        assert json.loads(f["data"].attrs["render_obs"])["voxel_m"] == 0.0
+        assert f["data/demo_0/obs/pointcloud_xyz"].shape == (3, 64, 3) and "data/demo_0/obs/eyes_rgb" not in f
 
 
 def test_byte_identical_with_one_and_two_workers(tmp_path: Path) -> None:
@@ -184,6 +227,7 @@ def stateless(tmp_path: Path) -> Path:
     (["--size", "-4"], "--size must be at least 1, got -4"),
     (["--every", "0"], "--every must be at least 1, got 0"),
     (["--workers", "0"], "--workers must be at least 1, got 0"),
+    (["--pointcloud", "64", "--voxel", "-0.01"], "--voxel must be at least 0.0, got -0.01"),
 ])
 def test_bad_arguments_fail_in_one_line_and_write_nothing(tmp_path: Path, flags: list[str], expected: str) -> None:
     out = tmp_path / "out.hdf5"
@@ -214,16 +258,16 @@ def test_an_existing_output_is_never_overwritten(tmp_path: Path) -> None:
 
 
 def test_an_interrupted_run_leaves_no_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    real = obs_dataset._render_job
+    real = obs_dataset.render_frames
     calls = []
 
-    def fail_second_job(job):
-        calls.append(job)
+    def fail_second_job(*args):
+        calls.append(args)
         if len(calls) == 2:
             raise KeyboardInterrupt
-        return real(job)
+        return real(*args)
 
-    monkeypatch.setattr(obs_dataset, "_render_job", fail_second_job)
+    monkeypatch.setattr(obs_dataset, "render_frames", fail_second_job)
     out = tmp_path / "out.hdf5"
     with pytest.raises(KeyboardInterrupt):
         render_dataset(SOURCE, out, RenderSettings(size=32, every=20), progress=False)
@@ -265,3 +309,109 @@ def test_a_crop_box_in_the_task_is_read(tmp_path: Path) -> None:
                     + "pointcloud_crop: {min: [0, -0.5, 0.2], max: [1.2, 0.5, 1.5]}\n")
     assert load_task(task).pointcloud_crop == ((0.0, -0.5, 0.2), (1.2, 0.5, 1.5))
     assert load_task("pick_cup").pointcloud_crop == DEFAULT_POINTCLOUD_CROP
+
+
+# ------------------------------------------------------------------------------------------ momagen.search --obs
+OBS_SETTINGS = RenderSettings(size=32, every=40, points=256)
+SEARCH = [sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D0", "--seed", "3", "--num-demos",
+          "1", "--max-attempts", "1"]  # attempt 0 of seed 3 succeeds (tests/test_search.py)
+
+
+def search(out: Path, *flags: str) -> Path:
+    proc = subprocess.run([*SEARCH, "--out", str(out), *flags], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"}, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out / "dataset.hdf5"
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return search(tmp_path_factory.mktemp("gen") / "run", "--obs", "rgb,depth,seg,pointcloud", "--obs-size", "32",
+                  "--obs-every", "40", "--obs-points", "256")
+
+
+def _strip_obs(path: Path) -> None:
+    """Remove what rendering added to a dataset, so that render_obs can render it again."""
+    with h5py.File(path, "r+") as f:
+        del f["data"].attrs["render_obs"]
+        for g in f["data"].values():
+            for key in OBS_SETTINGS.keys(OBS_SETTINGS.size):
+                del g["obs"][key]
+            del g["obs_steps"]
+            del g.attrs["obs_every"], g.attrs["seg_names"]
+
+
+def test_search_obs_writes_what_render_obs_writes(generated: Path, tmp_path: Path) -> None:
+    with h5py.File(generated) as f:
+        g = f["data/demo_0"]
+        T = len(range(0, g["states"].shape[0], 40))
+        for key, (shape, dtype) in OBS_SETTINGS.keys(32).items():
+            assert (g[f"obs/{key}"].shape, g[f"obs/{key}"].dtype) == ((T, *shape), dtype), key
+        assert g["obs/eyes_rgb"][()].std() > 5.0
+    bare, again = tmp_path / "bare.hdf5", tmp_path / "again.hdf5"
+    shutil.copyfile(generated, bare)
+    _strip_obs(bare)
+    render_dataset(bare, again, OBS_SETTINGS, progress=False)
+    with h5py.File(generated) as a, h5py.File(again) as b:
+        assert a["data"].attrs["render_obs"] == b["data"].attrs["render_obs"]
+        ga, gb = a["data/demo_0"], b["data/demo_0"]
+        assert ga.attrs["seg_names"] == gb.attrs["seg_names"] and ga.attrs["obs_every"] == gb.attrs["obs_every"]
+        np.testing.assert_array_equal(ga["obs_steps"][()], gb["obs_steps"][()])
+        for key in [*OBS_SETTINGS.keys(32), "joint_pos"]:
+            assert ga[f"obs/{key}"][()].tobytes() == gb[f"obs/{key}"][()].tobytes(), key
+
+
+def test_search_obs_leaves_the_generated_demo_unchanged(generated: Path, tmp_path: Path) -> None:
+    plain = search(tmp_path / "plain")
+    with h5py.File(generated) as a, h5py.File(plain) as b:
+        for key in ("actions", "states", "obs/proprio"):
+            np.testing.assert_array_equal(a[f"data/demo_0/{key}"][()], b[f"data/demo_0/{key}"][()], err_msg=key)
+
+
+def test_an_interrupted_render_removes_the_kept_demo(generated: Path, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from momagen import search as search_cli
+    from momagen.io.demos import DatasetInfo, DemoWriter, list_demos
+
+    path = tmp_path / "dataset.hdf5"
+    shutil.copyfile(generated, path)
+    demo = load_demo(path)
+    a = demo.attrs
+    info = DatasetInfo(task=a["task"], robot=a["robot"], backend=a["backend"], backend_config=a["backend_config"],
+                       control_hz=a["control_hz"], task_path=a["task_path"])
+    task = task_for_demo(demo)
+    real = obs_dataset.render_frames
+
+    def interrupted(*args):
+        raise KeyboardInterrupt
+
+    with DemoWriter(path, info, mode="a") as writer:
+        total = int(writer.file["data"].attrs["total"])
+        monkeypatch.setattr(obs_dataset, "render_frames", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            search_cli.render_kept(writer, writer.append(demo), demo, task, OBS_SETTINGS)
+        assert list(writer.file["data"]) == ["demo_0"] and int(writer.file["data"].attrs["total"]) == total
+    assert list_demos(path) == ["demo_0"]
+    monkeypatch.setattr(obs_dataset, "render_frames", real)
+    with DemoWriter(path, info, mode="a") as writer:
+        search_cli.render_kept(writer, writer.append(demo), demo, task, OBS_SETTINGS)
+    assert list_demos(path) == ["demo_0", "demo_1"]
+    with h5py.File(path) as f:  # the same demo rendered twice, in the search and after it
+        assert int(f["data"].attrs["total"]) == 2 * total
+        for key in OBS_SETTINGS.keys(32):
+            np.testing.assert_array_equal(f[f"data/demo_0/obs/{key}"][()], f[f"data/demo_1/obs/{key}"][()], err_msg=key)
+
+
+@pytest.mark.parametrize(("flags", "expected"), [
+    (["--obs", "rgb,nose"], "unknown observation 'nose'; valid observations are: depth, pointcloud, rgb, seg"),
+    (["--obs", "--obs-cameras", "eyes", "nose"], "unknown camera 'nose'"),
+    (["--obs", "rgb", "--obs-size", "0"], "--obs-size must be at least 1, got 0"),
+    (["--obs", "pointcloud", "--obs-points", "0"], "--obs-points must be at least 1 with pointcloud, got 0"),
+    (["--obs-size", "64"], "--obs-size needs --obs"),
+])
+def test_bad_search_obs_options_fail_before_generating(tmp_path: Path, flags: list[str], expected: str) -> None:
+    proc = subprocess.run([*SEARCH, "--out", str(tmp_path / "x"), *flags], capture_output=True, text=True, timeout=120,
+                          cwd=ROOT)
+    err = " ".join(proc.stderr.split())
+    assert proc.returncode == 2 and expected in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()

@@ -15,10 +15,13 @@ group and attribute) and each demo ``data/demo_<i>`` gains, for the rendered ste
     attrs: obs_every K, seg_names (JSON {id: body name})
 
 and ``data`` gets the attribute ``render_obs`` (JSON: cameras, size, every, modalities, points,
-crop box). With K > 1 the image keys have fewer rows than the low-dimensional ones: robomimic
-needs every step (K = 1). Without a modality flag, RGB, depth and segmentation are written; with
-only ``--pointcloud N``, only the point cloud. Every frame is its own HDF5 chunk, gzip-compressed
-with the shuffle filter.
+``voxel_m`` of ``--voxel``, crop box). With K > 1 the image keys have fewer rows than the
+low-dimensional ones: robomimic needs every step (K = 1). Without a modality flag, RGB, depth and
+segmentation are written; with only ``--pointcloud N``, only the point cloud. Every frame is its
+own HDF5 chunk, gzip-compressed with the shuffle filter.
+
+One demo group is rendered by :func:`render_group`, which ``python -m momagen.search --obs ...``
+also calls on each demo it keeps, in its own ``dataset.hdf5``.
 
 ``--workers N`` splits the frames into runs of :data:`FRAMES_PER_JOB` consecutive steps of one
 demo, rendered by N spawned processes (each keeps its current demo's scene loaded); the parent
@@ -36,7 +39,7 @@ import logging
 import multiprocessing
 import os
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -45,23 +48,29 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from momagen.errors import MomagenError, SpecError
-from momagen.io.demos import LIBVER, list_demos, load_demo
+from momagen.errors import MomagenError, SpecError, UnknownNameError
+from momagen.io.demos import LIBVER, Demo, list_demos, load_demo
 from momagen.io.replay import task_for_demo
-from momagen.obs.pointcloud import fuse
-from momagen.obs.render import StateRenderer, check_cameras, read_states
+from momagen.obs.pointcloud import VOXEL_M, fuse
+from momagen.obs.render import RecordedStates, StateRenderer, check_cameras, group_states, read_states
+from momagen.taskspec.task import TaskSpec
 
 log = logging.getLogger(__name__)
 
 CAMERAS = ("eyes", "left_wrist", "right_wrist")
+MODALITIES = ("rgb", "depth", "seg", "pointcloud")
 FRAMES_PER_JOB = 16
 COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+FLAGS = {"cameras": "--cameras", "size": "--size", "every": "--every", "points": "--pointcloud", "voxel_m": "--voxel"}
+"""The command-line flag of each :class:`RenderSettings` field, named in errors (render_obs's)."""
 
 
 @dataclass(frozen=True)
 class RenderSettings:
     """What is rendered: square images of ``size`` px from ``cameras`` every ``every`` steps, the
-    image modalities, and a point cloud of ``points`` points per frame (0: none)."""
+    image modalities, and a point cloud of ``points`` points per frame (0: none), thinned on
+    ``voxel_m`` (m) voxels before farthest-point sampling (0: not thinned; see
+    :func:`momagen.obs.pointcloud.fuse`)."""
 
     cameras: tuple[str, ...] = CAMERAS
     size: int = 128
@@ -70,15 +79,36 @@ class RenderSettings:
     depth: bool = True
     seg: bool = True
     points: int = 0
+    voxel_m: float = VOXEL_M
 
-    def check(self) -> None:
-        for name, value, low in (("--size", self.size, 1), ("--every", self.every, 1), ("--pointcloud", self.points, 0)):
-            if value < low:
-                raise MomagenError(f"{name} must be at least {low}, got {value}")
+    @classmethod
+    def from_modalities(cls, modalities: str, flags: dict[str, str], **fields: Any) -> RenderSettings:
+        """Settings from a comma-separated list of :data:`MODALITIES` (``"rgb,depth,pointcloud"``)
+        and the other fields; ``flags`` names the options in errors (see :data:`FLAGS`)."""
+        names = [m.strip() for m in modalities.split(",") if m.strip()]
+        for name in names:
+            if name not in MODALITIES:
+                raise UnknownNameError("observation", name, MODALITIES)
+        if not names:
+            raise MomagenError(f"nothing to render: give {flags['modalities']} one or more of {','.join(MODALITIES)}")
+        if "pointcloud" in names and fields.get("points", 1) < 1:
+            raise MomagenError(f"{flags['points']} must be at least 1 with pointcloud, got {fields['points']}")
+        if "pointcloud" not in names:
+            fields["points"] = 0
+        settings = cls(rgb="rgb" in names, depth="depth" in names, seg="seg" in names, **fields)
+        settings.check(flags)
+        return settings
+
+    def check(self, flags: dict[str, str] = FLAGS) -> None:
+        """A :class:`MomagenError` naming the option (``flags``) of a value out of range."""
+        for name, value, low in (("size", self.size, 1), ("every", self.every, 1), ("points", self.points, 0),
+                                 ("voxel_m", self.voxel_m, 0.0)):
+            if not value >= low:
+                raise MomagenError(f"{flags[name]} must be at least {low}, got {value}")
         if not self.cameras:
-            raise MomagenError("--cameras needs at least one camera")
+            raise MomagenError(f"{flags['cameras']} needs at least one camera")
         if len(set(self.cameras)) != len(self.cameras):
-            raise MomagenError(f"--cameras names a camera twice: {' '.join(self.cameras)}")
+            raise MomagenError(f"{flags['cameras']} names a camera twice: {' '.join(self.cameras)}")
         if not (self.rgb or self.depth or self.seg or self.points):
             raise MomagenError("nothing to render: give --rgb, --depth, --seg or --pointcloud N")
 
@@ -96,6 +126,77 @@ class RenderSettings:
             out.update(pointcloud_xyz=((self.points, 3), np.float32), pointcloud_rgb=((self.points, 3), np.uint8),
                        pointcloud_seg=((self.points,), np.int32))
         return out
+
+    def steps(self, num_states: int) -> range:
+        """The rendered steps of a demo of ``num_states`` recorded states."""
+        return range(0, num_states, self.every)
+
+    def record(self, crop_base: tuple) -> str:
+        """The ``data`` attribute ``render_obs``: these settings and the crop box, as JSON."""
+        return json.dumps({**asdict(self), "crop_base": [list(crop_base[0]), list(crop_base[1])]})
+
+
+# ------------------------------------------------------------------------------------------ one demo group
+def render_frames(renderer: StateRenderer, crop_base: tuple, settings: RenderSettings, steps: Sequence[int]
+                  ) -> dict[str, np.ndarray]:
+    """The ``obs/`` arrays (one row per step) of ``steps`` of the renderer's demo."""
+    s = settings
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in s.keys(s.size)}
+    for step in steps:
+        images = renderer.render(step, s.cameras, s.size)
+        for cam, img in images.items():
+            for key, value in (("rgb", img.rgb), ("depth", img.depth_m), ("seg", img.segmentation)):
+                if f"{cam}_{key}" in rows:
+                    rows[f"{cam}_{key}"].append(value)
+        if s.points:
+            cloud = fuse([(images[c], renderer.robot.cameras[c].far) for c in s.cameras], renderer.T_world_base(),
+                         crop_base, s.points, s.voxel_m)
+            rows["pointcloud_xyz"].append(cloud.xyz_base)
+            rows["pointcloud_rgb"].append(cloud.rgb)
+            rows["pointcloud_seg"].append(cloud.seg)
+    return {k: np.stack(v) for k, v in rows.items()}
+
+
+def _add_keys(g: h5py.Group, settings: RenderSettings) -> range:
+    """Create the group's empty ``obs/`` keys and its ``obs_steps``; the steps to render."""
+    steps = settings.steps(int(g["states"].shape[0]))
+    for key, (shape, dtype) in settings.keys(settings.size).items():
+        g.require_group("obs").create_dataset(key, shape=(len(steps), *shape), dtype=dtype, chunks=(1, *shape),
+                                              track_times=False, **COMPRESSION)
+    g.create_dataset("obs_steps", data=np.asarray(steps, dtype=np.int64), track_times=False)
+    g.attrs["obs_every"] = settings.every
+    return steps
+
+
+def _write_rows(g: h5py.Group, start: int, arrays: dict[str, np.ndarray], seg_names: dict[int, str]) -> None:
+    """Rows ``start``, ``start + 1``, ... of the group's ``obs/`` keys (and ``seg_names`` with the first)."""
+    if start == 0:
+        g.attrs["seg_names"] = json.dumps({str(k): v for k, v in seg_names.items()})
+    for key, value in arrays.items():
+        g["obs"][key][start:start + len(value)] = value
+
+
+def render_group(g: h5py.Group, demo: Demo, task: TaskSpec, settings: RenderSettings,
+                 states: RecordedStates | None = None, progress: Callable[[int], None] | None = None) -> None:
+    """Add the observations of ``settings`` to the open demo group ``g`` (``data/demo_<i>``),
+    rendered in this process in runs of :data:`FRAMES_PER_JOB` frames.
+
+    ``demo`` is that group's demo (its scene, and the file's ``backend`` and ``backend_config`` in
+    ``attrs``, as :func:`momagen.io.demos.load_demo` reads them); ``task`` gives the robot and the
+    crop box; ``states`` are the group's ``states`` (default: read from ``g``; render_obs reads them
+    from its input file instead, because reading them from ``g`` changes where HDF5 places the new
+    chunks, and the file would then differ in bytes from one rendered with several workers);
+    ``progress`` is called with the number of frames of each run once written."""
+    if states is None:
+        states = group_states(g, demo.path if demo.path is not None else g.file.filename)
+    steps = _add_keys(g, settings)
+    with StateRenderer(demo, states, task.robot) as renderer:
+        seg_names = renderer.segmentation_names()
+        for start in range(0, len(steps), FRAMES_PER_JOB):
+            run = steps[start:start + FRAMES_PER_JOB]
+            _write_rows(g, start, render_frames(renderer, task.pointcloud_crop, settings, run), seg_names)
+            if progress is not None:
+                progress(len(run))
 
 
 @dataclass(frozen=True)
@@ -120,21 +221,7 @@ def _renderer(path: str, demo_index: int, task: str | None) -> tuple[StateRender
 def _render_job(job: _Job) -> tuple[dict[str, np.ndarray], dict[int, str]]:
     """The ``obs/`` arrays (one row per step) of ``job`` and the segmentation ids of its scene."""
     renderer, crop = _renderer(job.path, job.demo_index, job.task)
-    s = job.settings
-    rows: dict[str, list[np.ndarray]] = {k: [] for k in s.keys(s.size)}
-    for step in job.steps:
-        images = renderer.render(step, s.cameras, s.size)
-        for cam, img in images.items():
-            for key, value in (("rgb", img.rgb), ("depth", img.depth_m), ("seg", img.segmentation)):
-                if f"{cam}_{key}" in rows:
-                    rows[f"{cam}_{key}"].append(value)
-        if s.points:
-            cloud = fuse([(images[c], renderer.robot.cameras[c].far) for c in s.cameras], renderer.T_world_base(),
-                         crop, s.points)
-            rows["pointcloud_xyz"].append(cloud.xyz_base)
-            rows["pointcloud_rgb"].append(cloud.rgb)
-            rows["pointcloud_seg"].append(cloud.seg)
-    return {k: np.stack(v) for k, v in rows.items()}, renderer.segmentation_names()
+    return render_frames(renderer, crop, job.settings, job.steps), renderer.segmentation_names()
 
 
 def _jobs(path: Path, demos: list[str], steps: dict[str, range], task: str | None, settings: RenderSettings
@@ -164,7 +251,7 @@ def _check_input(path: Path, settings: RenderSettings, task: str | None) -> tupl
             if clash:
                 raise SpecError(path, f"data/{name}/obs/{clash[0]}", "exists already: this dataset was rendered "
                                                                       "before; render from the original dataset")
-            steps[name] = range(0, int(g["states"].shape[0]), settings.every)
+            steps[name] = settings.steps(int(g["states"].shape[0]))
     return demos, steps
 
 
@@ -196,50 +283,46 @@ def render_dataset(path: str | Path, out: str | Path, settings: RenderSettings, 
 
 def _write(f: h5py.File, path: Path, demos: list[str], steps: dict[str, range], task: str | None,
            settings: RenderSettings, workers: int, progress: bool) -> None:
-    keys = settings.keys(settings.size)
+    """Every demo's observations into ``f`` (the copy of ``path``). The HDF5 calls are the same, in
+    the same order, with one worker (:func:`render_group` per demo) and with several (their jobs'
+    rows written as they come back, in order), so the two files are byte-identical."""
     data = f["data"]
-    for name in demos:
-        g = data[name]
-        n = len(steps[name])
-        for key, (shape, dtype) in keys.items():
-            g.require_group("obs").create_dataset(key, shape=(n, *shape), dtype=dtype, chunks=(1, *shape),
-                                                  track_times=False, **COMPRESSION)
-        g.create_dataset("obs_steps", data=np.asarray(steps[name], dtype=np.int64), track_times=False)
-        g.attrs["obs_every"] = settings.every
-    done = {name: 0 for name in demos}
-    jobs = list(_jobs(path, demos, steps, task, settings))
     bar = tqdm(total=sum(len(s) for s in steps.values()), unit="frame", desc="render_obs", disable=not progress)
-    with bar, _Mapper(workers) as imap:
-        for job, (arrays, seg_names) in zip(jobs, imap(_render_job, jobs)):
-            name = f"demo_{job.demo_index}"
-            if job.steps[0] == steps[name][0]:
-                data[name].attrs["seg_names"] = json.dumps({str(k): v for k, v in seg_names.items()})
-            start = done[name]
-            for key, value in arrays.items():
-                data[name]["obs"][key][start:start + len(value)] = value
-            done[name] = start + len(job.steps)
-            bar.update(len(job.steps))
-    data.attrs["render_obs"] = json.dumps({**asdict(settings), "crop_base": _crop_of(path, demos[0], task)})
+    with bar:
+        if workers == 1:
+            for name in demos:
+                demo = load_demo(path, int(name[5:]))
+                render_group(data[name], demo, task_for_demo(demo, task), settings, read_states(path, name),
+                             progress=bar.update)
+        else:
+            jobs = list(_jobs(path, demos, steps, task, settings))
+            with _Mapper(workers) as imap:
+                for job, (arrays, seg_names) in zip(jobs, imap(_render_job, jobs)):
+                    g = data[f"demo_{job.demo_index}"]
+                    start = steps[g.name.rsplit("/", 1)[1]].index(job.steps[0])
+                    if start == 0:
+                        _add_keys(g, settings)
+                    _write_rows(g, start, arrays, seg_names)
+                    bar.update(len(job.steps))
+    data.attrs["render_obs"] = settings.record(_crop_of(path, demos[0], task))
 
 
-def _crop_of(path: Path, demo: str, task: str | None) -> list[list[float]]:
-    lo, hi = task_for_demo(load_demo(path, int(demo[5:])), task).pointcloud_crop
-    return [list(lo), list(hi)]
+def _crop_of(path: Path, demo: str, task: str | None) -> tuple:
+    return task_for_demo(load_demo(path, int(demo[5:])), task).pointcloud_crop
 
 
 class _Mapper:
-    """``imap`` in this process (1 worker) or over a spawned pool, as a context manager."""
+    """``imap`` over a pool of ``workers`` spawned processes, as a context manager."""
 
     def __init__(self, workers: int) -> None:
-        self.pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
+        self.pool = multiprocessing.get_context("spawn").Pool(workers)
 
     def __enter__(self) -> Callable[..., Iterator[Any]]:
-        return self.pool.imap if self.pool is not None else map
+        return self.pool.imap
 
     def __exit__(self, *exc: object) -> None:
-        if self.pool is not None:
-            self.pool.terminate()
-            self.pool.join()
+        self.pool.terminate()
+        self.pool.join()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -256,6 +339,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seg", action="store_true", help="store <camera>_seg (body ids)")
     parser.add_argument("--pointcloud", type=int, default=0, metavar="N",
                         help="store a fused point cloud of N points per frame (e.g. 4096)")
+    parser.add_argument("--voxel", type=float, default=VOXEL_M, metavar="M",
+                        help=f"point cloud: keep one point per M-metre voxel before farthest-point sampling "
+                             f"(default {VOXEL_M}; 0: sample from every cropped point, slower)")
     parser.add_argument("--workers", type=int, default=1, help="rendering processes (default 1)")
     parser.add_argument("--task", default=None, help="task name or folder (default: from the file)")
     args = parser.parse_args(argv)
@@ -263,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     default = not images and not args.pointcloud
     settings = RenderSettings(cameras=tuple(args.cameras), size=args.size, every=args.every,
                               rgb=args.rgb or default, depth=args.depth or default, seg=args.seg or default,
-                              points=args.pointcloud)
+                              points=args.pointcloud, voxel_m=args.voxel)
     out = render_dataset(args.dataset, args.out, settings, workers=args.workers, task=args.task)
     print(f"wrote {out}")
     return 0

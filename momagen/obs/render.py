@@ -40,17 +40,21 @@ class RecordedStates:
 
 def read_states(path: str | Path, demo: str) -> RecordedStates:
     """``data/<demo>/states`` of ``path``; a missing ``states`` or layout is a :class:`SpecError`."""
-    path = Path(path)
-    where = f"data/{demo}"
     with h5py.File(path, "r") as f:
-        g = f[where]
-        if "states" not in g:
-            raise SpecError(path, f"{where}/states", "is missing: observations are rendered from the recorded "
-                                                     "states, so this dataset cannot be rendered")
-        layout = read_attrs(g.attrs).get("state_layout")
-        if not isinstance(layout, list):
-            raise SpecError(path, f"{where}.attrs.state_layout", "is missing: cannot tell what the states hold")
-        states = np.asarray(g["states"][()], dtype=float)
+        return group_states(f[f"data/{demo}"], path)
+
+
+def group_states(g: h5py.Group, path: str | Path) -> RecordedStates:
+    """The ``states`` of an open demo group ``g`` (``data/<demo>`` of the file ``path``, named in errors)."""
+    path = Path(path)
+    where = g.name.lstrip("/")
+    if "states" not in g:
+        raise SpecError(path, f"{where}/states", "is missing: observations are rendered from the recorded "
+                                                 "states, so this dataset cannot be rendered")
+    layout = read_attrs(g.attrs).get("state_layout")
+    if not isinstance(layout, list):
+        raise SpecError(path, f"{where}.attrs.state_layout", "is missing: cannot tell what the states hold")
+    states = np.asarray(g["states"][()], dtype=float)
     parts = {e["key"]: states[:, e["start"]:e["start"] + e["size"]] for e in layout}
     if "q" not in parts or states.ndim != 2 or states.shape[1] < max(e["start"] + e["size"] for e in layout):
         raise SpecError(path, f"{where}/states", f"shape {states.shape} does not match its state_layout")
