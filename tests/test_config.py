@@ -6,6 +6,7 @@ import pytest
 
 from momagen.errors import SpecError
 from momagen.tamp.config import GenerationConfig, load_config
+from momagen.taskspec.task import load_task
 
 
 def test_defaults_and_merge(tmp_path):
@@ -22,6 +23,7 @@ def test_defaults_and_merge(tmp_path):
     ("base_candidates: many\n", "base_candidates", "expected a int"),
     ("arm_speed: -1\n", "arm_speed", "non-negative"),
     ("replay_check: 1\n", "replay_check", "expected a bool"),
+    ("grasp_mode: magic\n", "grasp_mode", "must be one of physical, assisted"),
 ])
 def test_bad_config_names_the_field(tmp_path, text, field, words):
     path = tmp_path / "gen.yaml"
@@ -34,3 +36,10 @@ def test_bad_config_names_the_field(tmp_path, text, field, words):
 def test_missing_config_file(tmp_path):
     with pytest.raises(SpecError, match="does not exist"):
         load_config(tmp_path / "none.yaml")
+
+
+def test_grasp_mode_is_the_tasks_unless_the_config_says_otherwise():
+    assert load_task("pick_cup").backend_config(**GenerationConfig().backend_overrides()).grasp_mode == "physical"
+    assert load_task("put_dishes_away").backend_config(**GenerationConfig().backend_overrides()).grasp_mode == "assisted"
+    forced = GenerationConfig(grasp_mode="assisted").backend_overrides()
+    assert load_task("pick_cup").backend_config(**forced).grasp_mode == "assisted"
