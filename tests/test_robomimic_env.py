@@ -54,13 +54,10 @@ def test_reset_to_observes_the_recorded_row(env: MomagenEnv, recorded: dict, ste
     assert set(obs) == set(OBS_KEYS)
     for key in POSITION_KEYS:
         np.testing.assert_allclose(obs[key], row[key], atol=1e-9, err_msg=key)
-    # The backend teleports with zero velocity: the velocities read 0, everything else matches.
-    np.testing.assert_array_equal(obs["joint_vel"], 0.0)
-    np.testing.assert_array_equal(obs["proprio"][:3], 0.0)
-    np.testing.assert_allclose(obs["proprio"][3:], row["proprio"][3:], atol=1e-9)
-    if step == 0:  # recorded at rest: the whole row matches
-        for key in OBS_KEYS:
-            np.testing.assert_allclose(obs[key], row[key], atol=1e-9, err_msg=key)
+    for key in OBS_KEYS:  # velocities too: the robot is restored with the row's joint velocities
+        np.testing.assert_allclose(obs[key], row[key], atol=1e-9, err_msg=key)
+    if step in (100, 300):  # moving there: the velocities are the recorded ones, not zero
+        assert np.abs(obs["joint_vel"]).max() > 1e-3
     np.testing.assert_allclose(env.get_state()["states"][:23], recorded["states"][step][:23], atol=1e-9)
 
 

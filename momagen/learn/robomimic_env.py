@@ -30,9 +30,8 @@ The environment:
   :func:`momagen.io.demos.state_layout`) and optionally ``"scene"`` (the demo's ``scene``
   attribute, as JSON or dict: robomimic's ``model``); with a scene it loads that scene first, which
   is also the episode start the success predicate measures from. The robot and the recorded objects
-  are teleported to the row; their velocities become zero, because :class:`SimBackend` has no way
-  to set velocities (``joint_vel`` and the base velocity in ``proprio`` therefore read 0 right
-  after a restore).
+  are teleported to the row, the robot with the row's joint velocities (objects at rest: a state
+  row holds no object velocities).
 * Observations are :meth:`momagen.io.demos.StepRecorder.observe` (the function the dataset writer
   records with) under the dataset's ``obs/`` keys, plus, with ``use_image_obs``, camera images
   ``<camera>_rgb`` / ``_depth`` / ``_seg`` rendered by the backend the way
@@ -156,7 +155,7 @@ class MomagenEnv(EnvBase):
             raise MomagenError(f"reset_to: a state of this scene has {width} values (q, qd, poses of "
                                f"{', '.join(names) or 'no objects'}), got shape {flat.shape}")
         parts = {e["key"]: flat[e["start"]:e["start"] + e["size"]] for e in layout}
-        self._backend.set_robot_q(parts["q"])
+        self._backend.set_robot_q(parts["q"], parts["qd"])
         for name in names:
             self._backend.set_object_pose(name, T_from_pose7(parts[f"object_pose/{name}"]))
         self._checker.update(self._backend)

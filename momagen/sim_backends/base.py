@@ -399,9 +399,9 @@ class SimBackend(abc.ABC):
 
     # ---------------------------------------------------------------- writes
     @abc.abstractmethod
-    def set_robot_q(self, q: np.ndarray) -> None:
-        """Teleport the robot to ``q`` (zero velocity) and hold it there. Assisted attachments keep
-        their object on the palm."""
+    def set_robot_q(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
+        """Teleport the robot to ``q`` with joint velocities ``qd`` (same order; default zero) and
+        hold it at ``q``. Assisted attachments keep their object on the palm."""
 
     @abc.abstractmethod
     def set_object_pose(self, name: str, T_world_body: np.ndarray) -> None:

@@ -511,14 +511,15 @@ class PyBulletBackend(SimBackend):
         return self._link_names[link] if uid == self.robot_uid else self._uid_names[uid]
 
     # ---------------------------------------------------------------- writes
-    def set_robot_q(self, q: np.ndarray) -> None:
+    def set_robot_q(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
         q = self.check_q(q)
+        qd = np.zeros_like(q) if qd is None else self.check_q(qd)
         self.scene  # noqa: B018 - raises if no scene is loaded
         cid, uid = self.client, self.robot_uid
         carried = {side: (g, T_inv(self.link_pose(self.arm(side).palm_link)) @ self.object_pose(g.obj))
                    for side, g in self._grips.items()}
-        for i, value in zip(self._jidx, q.tolist()):
-            p.resetJointState(uid, i, value, 0.0, physicsClientId=cid)
+        for i, value, rate in zip(self._jidx, q.tolist(), qd.tolist()):
+            p.resetJointState(uid, i, value, rate, physicsClientId=cid)
         self._targets = q.copy()
         self._squeezing = set()
         for _, side, idx in self._gripper_slots:
