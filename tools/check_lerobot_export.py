@@ -3,7 +3,7 @@ read the first and last frame of every episode (videos decoded by lerobot).
 
 lerobot needs Python 3.12, which momagen's virtualenv is not, so run this from a separate one::
 
-    uv venv -p 3.12 /tmp/lerobot-env && uv pip install -p /tmp/lerobot-env lerobot
+    python3.12 -m venv /tmp/lerobot-env && /tmp/lerobot-env/bin/pip install "lerobot[dataset]==0.6.1"
     /tmp/lerobot-env/bin/python tools/check_lerobot_export.py EXPORT_DIR
 
 Exit 0 when every check holds, 1 when one fails, 2 when lerobot is missing.
