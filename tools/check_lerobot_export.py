@@ -18,13 +18,14 @@ from pathlib import Path
 
 
 def _dataset_class():
+    """lerobot's ``LeRobotDataset`` class, or the ImportError that says why it cannot be had."""
     try:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    except ImportError:
+    except ImportError as exc:
         try:  # lerobot before 0.4 kept its datasets under lerobot.common
             from lerobot.common.datasets.lerobot_dataset import LeRobotDataset
         except ImportError:
-            return None
+            return exc
     return LeRobotDataset
 
 
@@ -33,9 +34,10 @@ def main() -> int:
     parser.add_argument("root", type=Path, help="the exported folder (it holds meta/info.json)")
     args = parser.parse_args()
     LeRobotDataset = _dataset_class()
-    if LeRobotDataset is None:
-        print(f"error: lerobot is not importable from {sys.executable} (Python {sys.version.split()[0]}); it needs "
-              "Python 3.12: see the docstring of tools/check_lerobot_export.py", file=sys.stderr)
+    if isinstance(LeRobotDataset, ImportError):
+        print(f"error: lerobot's LeRobotDataset cannot be imported in {sys.executable} (Python "
+              f"{sys.version.split()[0]}): {LeRobotDataset}. It needs Python 3.12 and lerobot[dataset]: see the "
+              "docstring of tools/check_lerobot_export.py", file=sys.stderr)
         return 2
     info = json.loads((args.root / "meta/info.json").read_text())
     ds = LeRobotDataset(repo_id=f"momagen/{args.root.name}", root=args.root)
