@@ -1,5 +1,5 @@
-"""What every export shares: opening a dataset with its demos checked, the kinds of per-step keys, and
-outputs that are never overwritten and appear only once complete.
+"""What every export shares: opening a dataset with its demos checked and the kinds of per-step keys
+(outputs are staged by :mod:`momagen.io.staging`).
 
 An export reads ``data/demo_<i>`` groups of a :mod:`momagen.io.demos` file directly with h5py, so that
 keys added after recording (camera images, depth, segmentation, point clouds) are handled generically
@@ -9,16 +9,12 @@ by their shape and dtype rather than by name.
 from __future__ import annotations
 
 import logging
-import os
-import shutil
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from momagen.errors import MomagenError
+from momagen.errors import MomagenError, SpecError
 from momagen.io.demos import list_demos
 
 log = logging.getLogger(__name__)
@@ -36,36 +32,6 @@ def open_dataset(path: str | Path) -> tuple[h5py.File, list[str]]:
     return h5py.File(path, "r"), names
 
 
-def require_new(path: str | Path) -> Path:
-    """``path`` if nothing exists there yet; exports never overwrite."""
-    path = Path(path)
-    if path.exists() or path.is_symlink():
-        raise MomagenError(f"{path} already exists; exports never overwrite, choose a new --out")
-    return path
-
-
-@contextmanager
-def staged(path: Path) -> Iterator[Path]:
-    """A temporary sibling of ``path`` to write into, renamed to ``path`` when the block succeeds and
-    removed when it fails, so that a reader never sees half an export."""
-    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
-    _remove(tmp)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        yield tmp
-        require_new(path)  # again: something may have appeared there while we wrote
-        os.rename(tmp, path)
-    finally:
-        _remove(tmp)
-
-
-def _remove(path: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path)
-    elif path.exists() or path.is_symlink():
-        path.unlink()
-
-
 def is_image(ds: h5py.Dataset) -> bool:
     """A camera image key: uint8, T x H x W x 3."""
     return ds.dtype == np.uint8 and ds.ndim == 4 and ds.shape[-1] == 3
@@ -79,15 +45,12 @@ def num_steps(group: h5py.Group) -> int:
 
 
 def dones_rewards(group: h5py.Group, T: int) -> tuple[np.ndarray, np.ndarray]:
-    """The demo's ``dones`` and ``rewards`` (T,), or, where missing, the convention of
-    :func:`momagen.io.demos.write_demo`: done 1 at the last step, reward 1 at the last step of a
-    successful demo (``success`` attribute 1), 0 elsewhere."""
-    dones = np.zeros(T)
-    dones[-1] = 1.0
-    if "dones" in group and group["dones"].shape == (T,):
-        dones = np.asarray(group["dones"][()], float)
-    rewards = np.zeros(T)
-    rewards[-1] = float(int(group.attrs.get("success", -1)) == 1)
-    if "rewards" in group and group["rewards"].shape == (T,):
-        rewards = np.asarray(group["rewards"][()], float)
-    return dones, rewards
+    """The demo's ``dones`` and ``rewards`` (T,) as :func:`momagen.io.demos.write_demo` wrote them; a
+    group without them is a :class:`SpecError`."""
+    out = []
+    for key in ("dones", "rewards"):
+        if key not in group or group[key].shape != (T,):
+            raise SpecError(group.file.filename, f"{group.name.lstrip('/')}/{key}",
+                            f"must be {T} values (one per step), as momagen writes them")
+        out.append(np.asarray(group[key][()], float))
+    return out[0], out[1]

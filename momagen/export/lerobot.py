@@ -47,10 +47,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from momagen.errors import MomagenError
-from momagen.export.dataset import dones_rewards, is_image, num_steps, open_dataset, require_new, staged
+from momagen.export.dataset import dones_rewards, is_image, num_steps, open_dataset
 from momagen.export.mp4 import Mp4Writer, even_shape, video_info
 from momagen.export.stats import feature_stats, image_sample_rows, merge_stats, to_json
 from momagen.io.demos import read_attrs
+from momagen.io.staging import require_new, staged
 from momagen.taskspec.task import load_task
 from momagen.world.robot import load_robot
 

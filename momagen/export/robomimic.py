@@ -8,10 +8,10 @@ Conventions, per demo of T steps:
   here ``final/obs/<key>``, which :mod:`momagen.io.demos` records for every low-dim key. A key without
   a ``final/obs`` row (camera keys added by a renderer that did not write one) repeats its last row;
   each ``next_obs`` dataset says which in its ``last_row`` attribute (``"final"`` or ``"repeated"``).
-- ``dones``: 1 at the last step, 0 elsewhere (robomimic's ``done_mode`` 1).
-- ``rewards``: sparse, 1 at the last step of a successful demo (``success`` attribute 1), 0 everywhere
-  else; the generator stops a demo soon after success, so the last step is where success holds.
-  Both are kept as they are where the dataset already has them (the writer uses the same convention).
+- ``dones`` and ``rewards``: as :func:`momagen.io.demos.write_demo` writes them into every demo: done 1
+  at the last step, 0 elsewhere (robomimic's ``done_mode`` 1); reward sparse, 1 at the last step of
+  a successful demo, 0 everywhere else (the generator stops a demo soon after success, so the last
+  step is where success holds). The export checks they are there.
 - ``mask/train`` and ``mask/valid``: byte strings of demo names (robomimic's filter keys), a seeded
   split with ``floor(valid_fraction * n)`` validation demos (robomimic's ``split_train_val.py``
   rounding) and at least one training demo. Other filter keys under ``mask/`` are kept.
@@ -31,8 +31,9 @@ import h5py
 import numpy as np
 
 from momagen.errors import MomagenError, SpecError
-from momagen.export.dataset import dones_rewards, num_steps, open_dataset, require_new, staged
+from momagen.export.dataset import dones_rewards, num_steps, open_dataset
 from momagen.io.demos import LIBVER
+from momagen.io.staging import require_new, staged
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +71,8 @@ def split_demos(names: Sequence[str], valid_fraction: float = 0.1, seed: int = 0
 
 def complete_for_robomimic(src: str | Path, dst: str | Path, valid_fraction: float = 0.1,
                            split_seed: int = 0) -> RobomimicSummary:
-    """Write a copy of dataset ``src`` at ``dst`` (which must not exist) with ``next_obs``, ``dones``,
-    ``rewards`` and ``mask/{train,valid}`` (see the module docstring for the conventions)."""
+    """Write a copy of dataset ``src`` at ``dst`` (which must not exist) with ``next_obs`` and
+    ``mask/{train,valid}`` (see the module docstring for the conventions)."""
     src, dst = Path(src), require_new(dst)
     f, names = open_dataset(src)
     f.close()
@@ -90,10 +91,7 @@ def complete_for_robomimic(src: str | Path, dst: str | Path, valid_fraction: flo
                 done_keys, last_repeated = _write_next_obs(group, T, src, where)
                 keys |= set(done_keys)
                 repeated |= set(last_repeated)
-                dones, rewards = dones_rewards(group, T)
-                for key, value in (("dones", dones), ("rewards", rewards)):
-                    if key not in group:
-                        group.create_dataset(key, data=value)
+                dones_rewards(group, T)  # robomimic reads them: present, one per step
             mask = out.require_group("mask")
             for key, members in (("train", train), ("valid", valid)):
                 if key in mask:

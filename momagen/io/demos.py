@@ -116,6 +116,11 @@ def state_layout(n_joints: int, object_names: Sequence[str]) -> list[dict[str, A
     return out
 
 
+def split_state(states: np.ndarray, layout: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """A row (K,) or rows (T, K) of ``states`` as ``{key: columns}`` by a :func:`state_layout`."""
+    return {e["key"]: states[..., e["start"]:e["start"] + e["size"]] for e in layout}
+
+
 @dataclass
 class Demo:
     """One demo in memory: ``actions[t]`` applied after observing ``obs`` row t; ``final`` after the last.

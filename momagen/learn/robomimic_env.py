@@ -66,6 +66,7 @@ from momagen.io.demos import (
     T_from_pose7,
     scene_from_data,
     scene_to_dict,
+    split_state,
     state_layout,
 )
 from momagen.sim_backends import ActionError, BackendConfig, SimBackend, make_backend
@@ -154,7 +155,7 @@ class MomagenEnv(EnvBase):
         if flat.shape != (width,):
             raise MomagenError(f"reset_to: a state of this scene has {width} values (q, qd, poses of "
                                f"{', '.join(names) or 'no objects'}), got shape {flat.shape}")
-        parts = {e["key"]: flat[e["start"]:e["start"] + e["size"]] for e in layout}
+        parts = split_state(flat, layout)
         self._backend.set_robot_q(parts["q"], parts["qd"])
         for name in names:
             self._backend.set_object_pose(name, T_from_pose7(parts[f"object_pose/{name}"]))

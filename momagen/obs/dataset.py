@@ -37,7 +37,6 @@ import functools
 import json
 import logging
 import multiprocessing
-import os
 import shutil
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
@@ -51,6 +50,7 @@ from tqdm import tqdm
 from momagen.errors import MomagenError, SpecError, UnknownNameError
 from momagen.io.demos import LIBVER, Demo, list_demos, load_demo
 from momagen.io.replay import task_for_demo
+from momagen.io.staging import staged
 from momagen.obs.pointcloud import VOXEL_M, fuse
 from momagen.obs.render import RecordedStates, StateRenderer, check_cameras, group_states, read_states
 from momagen.taskspec.task import TaskSpec
@@ -265,18 +265,12 @@ def render_dataset(path: str | Path, out: str | Path, settings: RenderSettings, 
     if out.exists():
         raise MomagenError(f"{out} exists already; render_obs never overwrites a file: choose another --out")
     demos, steps = _check_input(path, settings, task)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.{os.getpid()}.partial"
     try:
-        shutil.copyfile(path, tmp)
-        with h5py.File(tmp, "r+", libver=LIBVER) as f:
-            _write(f, path, demos, steps, task, settings, workers, progress)
-        try:
-            os.link(tmp, out)  # unlike a rename, fails instead of replacing a file made meanwhile
-        except FileExistsError:
-            raise MomagenError(f"{out} appeared while rendering; render_obs never overwrites a file") from None
+        with staged(out) as tmp:
+            shutil.copyfile(path, tmp)
+            with h5py.File(tmp, "r+", libver=LIBVER) as f:
+                _write(f, path, demos, steps, task, settings, workers, progress)
     finally:
-        tmp.unlink(missing_ok=True)
         _renderer.cache_clear()
     return out
 

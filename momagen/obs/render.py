@@ -17,7 +17,7 @@ import h5py
 import numpy as np
 
 from momagen.errors import SpecError, UnknownNameError
-from momagen.io.demos import Demo, T_from_pose7, read_attrs
+from momagen.io.demos import Demo, T_from_pose7, read_attrs, split_state
 from momagen.io.replay import backend_config_for, scene_for_demo
 from momagen.sim_backends import SimBackend, make_backend
 from momagen.sim_backends.base import CameraImage
@@ -55,7 +55,7 @@ def group_states(g: h5py.Group, path: str | Path) -> RecordedStates:
     if not isinstance(layout, list):
         raise SpecError(path, f"{where}.attrs.state_layout", "is missing: cannot tell what the states hold")
     states = np.asarray(g["states"][()], dtype=float)
-    parts = {e["key"]: states[:, e["start"]:e["start"] + e["size"]] for e in layout}
+    parts = split_state(states, layout)
     if "q" not in parts or states.ndim != 2 or states.shape[1] < max(e["start"] + e["size"] for e in layout):
         raise SpecError(path, f"{where}/states", f"shape {states.shape} does not match its state_layout")
     poses = {k.split("/", 1)[1]: v for k, v in parts.items() if k.startswith("object_pose/")}
