@@ -179,9 +179,12 @@ class CollisionWorld:
 
     ``padding_m`` grows every scene shape (box extents by 2 * padding, cylinder and sphere radii by
     padding), so robot-vs-scene checks keep that margin; self-collision is not padded.
+    ``base_margin_m`` grows the base link's shapes alone the same way: the base follows its path
+    with a lag that a margin on the hands would turn into unreachable grasps.
     """
 
-    def __init__(self, spec: RobotSpec, scene: SceneSpec | None = None, padding_m: float = 0.0) -> None:
+    def __init__(self, spec: RobotSpec, scene: SceneSpec | None = None, padding_m: float = 0.0,
+                 base_margin_m: float = 0.0) -> None:
         self.spec, self.padding_m = spec, float(padding_m)
         urdf = str(spec.urdf_path)
         self._model = pin.buildModelFromUrdf(urdf)
@@ -194,8 +197,10 @@ class CollisionWorld:
         self._src, self._dst = (np.array(v, dtype=int) for v in zip(*index))
         self._identity = self._model.nq == len(names) and all(s == d for s, d in index)
         self._gmodel = pin.buildGeomFromUrdf(self._model, urdf, pin.COLLISION)
-        self._robot = [_prim(self._model.frames[g.parentFrame].name, *_coal_shape(g.geometry), 0.0,
-                             g.placement.homogeneous, g.parentJoint) for g in self._gmodel.geometryObjects]
+        owners = [self._model.frames[g.parentFrame].name for g in self._gmodel.geometryObjects]
+        self._robot = [_prim(owner, *_coal_shape(g.geometry), base_margin_m if owner == spec.base_link else 0.0,
+                             g.placement.homogeneous, g.parentJoint)
+                       for owner, g in zip(owners, self._gmodel.geometryObjects)]
         if any(p.joint == 0 for p in self._robot):
             raise ValueError(f"{urdf}: collision geometry fixed to the world frame is not supported")
         self._acm = _adjacent_links(urdf, {p.owner for p in self._robot})

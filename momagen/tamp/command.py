@@ -70,7 +70,7 @@ class Commander:
         self.checker = make_checker(self.task)
         self.checker.reset(backend)
         self.steps = StepRecorder(backend, self.spec)
-        self.world = CollisionWorld(self.spec, self.scene)
+        self.world = CollisionWorld(self.spec, self.scene, base_margin_m=self.config.base_margin_m)
         self.q_cmd = backend.joint_positions().copy()
         self.grippers = [-1.0, -1.0]
         self.monitor = ExecutionMonitor(backend, [b.name for b in self.scene.bodies

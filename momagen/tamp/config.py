@@ -42,6 +42,11 @@ class GenerationConfig:
     """OMPL budget of one base path, in validity checks (about 1.7 s at the ~24 000 checks/s
     measured on an apartment base problem): a count, unlike a time limit, gives the same plan on
     any machine and under any load."""
+    base_margin_m: float = 0.02
+    """Clearance the base link keeps from the scene in the planning world (stances, driving poses,
+    base paths): the base lags its commanded path, and with none it pressed on the dining table's
+    legs at up to 5 kN (pick_cup D1, seed 0), an ``execution_collision``. The hands keep no margin:
+    1 cm on every scene shape leaves pick_cup's pregrasps over the table without IK solutions."""
     arm_plan_checks: int = 20_000
     """OMPL budget of one arm (and torso) path, in validity checks (half the base budget)."""
     drive_speed: float = 0.7

@@ -142,12 +142,15 @@ class Attempt:
         return False
 
     def monitored_execute(self, i: int, plan: PhasePlan) -> bool:
-        """:meth:`execute`, with the execution monitor's verdict (a knocked body) as the plan's failure."""
+        """:meth:`execute`, with the execution monitor's verdict (a collision, a knocked body) as the
+        plan's failure. The robot may press on what the phase touches and on what it already holds."""
+        cmd = self.cmd
+        cmd.monitor.allowed = self.phases[i].touched_objects | {
+            o for o in (cmd.backend.held_object(s) for s in cmd.spec.arms) if o is not None}
         try:
             return self.execute(i, plan)
         except ExecutionFailed as exc:
-            self.tree.add(plan.node, "monitor", {}, "fail", exc.reason, q=self.cmd.q_cmd, cause=exc.kind,
-                          pairs=tuple(("robot", b) for b in exc.bodies))
+            self.tree.add(plan.node, "monitor", {}, "fail", exc.reason, q=cmd.q_cmd, cause=exc.kind, pairs=exc.pairs)
             self.tree.fail(exc.kind, i, exc.reason, len(self.cmd.steps))
             return False
 

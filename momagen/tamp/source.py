@@ -127,6 +127,14 @@ class PhaseSegments:
         return next((seg.object_ref for seg in self.acting if seg.object_ref != ROBOT_FRAME), None)
 
     @property
+    def touched_objects(self) -> set[str]:
+        """Every body an arm of this phase reaches for or holds (the execution monitor allows
+        pressing on these)."""
+        segs = [seg for seg in self.arms.values() if seg is not None]
+        return ({seg.attached_obj for seg in segs if seg.attached_obj}
+                | {seg.object_ref for seg in segs if seg.object_ref != ROBOT_FRAME})
+
+    @property
     def contact_object(self) -> str | None:
         """The body the grippers touch on purpose in this phase (allowed to collide at contact poses)."""
         for seg in self.acting:

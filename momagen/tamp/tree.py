@@ -23,7 +23,7 @@ import networkx as nx
 
 COMPONENTS = ("base_sampling", "base_planning", "arm_ik", "arm_planning", "simulation", "other")
 FAILURES = ("base_sampling", "base_ik", "base_plan", "arm_ik", "arm_plan", "arm_other", "execution",
-            "disturbed_scene", "held_object_lost", "task_not_satisfied", "timeout")
+            "execution_collision", "disturbed_scene", "held_object_lost", "task_not_satisfied", "timeout")
 
 
 CAUSE_LABELS = {
@@ -33,6 +33,7 @@ CAUSE_LABELS = {
     "drive_pose": "no path to the driving pose", "execute": "contact replay", "retract": "retraction",
     "bimanual_timing": "bimanual timing", "task_success": "task not satisfied", "held_objects": "held object lost",
     "interpolation": "task-space approach off its line", "disturbed_scene": "knocked a body",
+    "execution_collision": "robot pressed on a body",
 }
 """Tally labels of failure causes (a rejection stage of :mod:`.samplers`, else the failing node's kind)."""
 
