@@ -42,7 +42,8 @@ Things about PyBullet that this module works around:
 * ``rayTestBatch`` returns one result fewer than asked for a batch of exactly its maximum size,
   and refuses larger ones: rays go in chunks one smaller.
 * Only the TinyRenderer works without a GPU (EGL renders blank images); shadows are off. It
-  samples pixels half a pixel off their centres, which the projection matrix compensates.
+  samples pixels half a pixel off their centres, which the projection matrix compensates
+  (:mod:`momagen.sim_backends.tiny_render`).
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ from momagen.sim_backends.base import (
     shapes_volume,
 )
 from momagen.sim_backends.pybullet_sleep import Sleepers
+from momagen.sim_backends.tiny_render import check_rays, render_tiny
 from momagen.world.bodies import BodySpec, Shape
 from momagen.world.geometry import T_inv, make_T, matrix_to_quat
 from momagen.world.robot import RobotSpec
@@ -615,32 +617,10 @@ class PyBulletBackend(SimBackend):
     # ---------------------------------------------------------------- sensing
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
                     near: float = 0.05, far: float = 10.0) -> CameraImage:
-        T = np.asarray(T_world_camera, dtype=float)
-        if T.shape != (4, 4):
-            raise MomagenError(f"render_view: T_world_camera must be 4x4, got shape {T.shape}")
-        if not (isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0):
-            raise MomagenError(f"render_view: width and height must be positive integers, got {width}x{height}")
-        eye, forward, up = T[:3, 3], T[:3, 0], T[:3, 2]
-        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), up.tolist(), physicsClientId=self.client)
-        proj = list(p.computeProjectionMatrixFOV(fov_y_deg, width / height, near, far, physicsClientId=self.client))
-        # The TinyRenderer samples pixel (row r, column c) at (u, v) = (c, r + 1) of the pinhole
-        # convention; shifting the image half a pixel in NDC puts the samples on pixel centres,
-        # so that K below is exact (measured against ray casts to < 0.1 mm).
-        proj[8] += 1.0 / width
-        proj[9] += 1.0 / height
-        _, _, rgba, zbuf, seg = p.getCameraImage(width, height, view, proj, shadow=0, renderer=p.ER_TINY_RENDERER,
-                                                 physicsClientId=self.client)
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3].copy()
-        z = np.asarray(zbuf, dtype=np.float64).reshape(height, width)
-        depth = (far * near / (far - (far - near) * z)).astype(np.float32)
-        fy = 0.5 * height / math.tan(math.radians(fov_y_deg) / 2.0)
-        K = np.array([[fy, 0.0, width / 2.0], [0.0, fy, height / 2.0], [0.0, 0.0, 1.0]])
-        return CameraImage(rgb, depth, np.asarray(seg, dtype=np.int32).reshape(height, width), K, T.copy())
+        return render_tiny(self.client, T_world_camera, fov_y_deg, width, height, near, far)
 
     def ray_cast(self, origins: np.ndarray, ends: np.ndarray) -> RayHits:
-        o, e = np.asarray(origins, dtype=float), np.asarray(ends, dtype=float)
-        if o.ndim != 2 or o.shape[1] != 3 or o.shape != e.shape:
-            raise MomagenError(f"ray_cast: origins and ends must both be (N, 3), got {o.shape} and {e.shape}")
+        o, e = check_rays(origins, ends)
         # rayTestBatch silently drops the last ray of a batch of exactly MAX_RAY_INTERSECTION_BATCH_SIZE.
         batch, results = p.MAX_RAY_INTERSECTION_BATCH_SIZE - 1, []
         for start in range(0, len(o), batch):
