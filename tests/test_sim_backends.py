@@ -1,9 +1,13 @@
-"""Tests of the simulator backend layer on the real R1 robot in ``demo_room``."""
+"""Tests of the simulator backend layer on the real R1 robot in ``demo_room``.
+
+One conformance suite: every test that takes the ``name`` fixture runs on every registered backend
+(a new backend gets these checks by registering). Where a backend cannot match PyBullet exactly,
+:data:`TOLERANCES` says how far it may be off and why; PyBullet's own are the original ones."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +20,7 @@ from momagen.sim_backends import (
     ActionError,
     BackendConfig,
     PyBulletBackend,
+    SapienBackend,
     SimBackend,
     available_backends,
     make_backend,
@@ -28,6 +33,30 @@ from momagen.world.robot import load_robot
 from momagen.world.scene import load_scene
 
 SCENE_PATH = Path(__file__).resolve().parents[1] / "momagen" / "scenes" / "demo_room.yaml"
+BACKENDS = available_backends()
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """How closely a backend must match the checks written for PyBullet."""
+
+    exact_m: float = 1e-9
+    """A position written (joint, body pose) and read back (m or rad)."""
+    hold_m: float = 2e-3
+    """A joint held at its target for a second."""
+    squeeze_rel: float = 0.15
+    """Relative error of each finger's contact normal force against ``gripper.max_force`` in a grasp."""
+
+
+TOLERANCES = {
+    # PhysX keeps its state in float32: a written 0.85 rad reads back as 0.85000002. Its fingers
+    # press the lifted cup with 49-51 N of the drive's 60 N (the rest does not reach the contacts).
+    "sapien": Tolerances(exact_m=2e-6, squeeze_rel=0.2),
+}
+
+
+def tol(name: str) -> Tolerances:
+    return TOLERANCES.get(name, Tolerances())
 
 
 @pytest.fixture(scope="module")
@@ -46,9 +75,15 @@ def kin(spec):
     return Kinematics(spec)
 
 
+@pytest.fixture(params=BACKENDS)
+def name(request):
+    """The name of each registered backend in turn."""
+    return request.param
+
+
 @pytest.fixture
-def sim(spec, scene):
-    with make_backend("pybullet", spec) as backend:
+def sim(name, spec, scene):
+    with make_backend(name, spec) as backend:
         backend.load_scene(scene)
         yield backend
 
@@ -90,7 +125,7 @@ def side_grasp_plan(sim: SimBackend, kin: Kinematics) -> tuple[float, list[np.nd
 
 # ---------------------------------------------------------------- registry and configuration
 def test_registry_lists_pybullet_and_rejects_unknown_names(spec):
-    assert "pybullet" in available_backends()
+    assert {"pybullet", "sapien"} <= set(available_backends())
     with pytest.raises(UnknownNameError, match="pybullet"):
         make_backend("no_such_sim", spec)
 
@@ -129,21 +164,22 @@ def test_step_validates_the_action(sim):
 
 def test_scene_loads_in_keyframe_and_link_poses_match_kinematics(sim, spec, scene, kin):
     q = sim.joint_positions()
-    assert np.allclose(q, spec.keyframe_q(scene.robot_keyframe, scene.robot_base_xyyaw), atol=1e-9)
+    assert np.allclose(q, spec.keyframe_q(scene.robot_keyframe, scene.robot_base_xyyaw), atol=tol(sim.name).exact_m)
     assert sim.gripper_width("left") == pytest.approx(2 * spec.gripper.open)
     for frame in (spec.arms["left"].eef_frame, spec.cameras["eyes"].frame, spec.base_link, spec.links[0]):
         assert np.allclose(sim.link_pose(frame), kin.fk(q, frame), atol=1e-6), frame
     hold(sim, q, (-1, -1), 30)
-    assert np.allclose(sim.joint_positions(), q, atol=2e-3)
+    assert np.allclose(sim.joint_positions(), q, atol=tol(sim.name).hold_m)
     assert sim.held_object("left") is None and sim.time_s == pytest.approx(1.0)
 
 
 def test_object_pose_round_trips_the_body_frame(sim, scene):
+    exact = tol(sim.name).exact_m
     for body in scene.bodies:
-        assert np.allclose(sim.object_pose(body.name), body.T_world_body, atol=1e-9), body.name
+        assert np.allclose(sim.object_pose(body.name), body.T_world_body, atol=exact), body.name
     T = T_from_xyz_rpy((0.9, -0.1, 0.9), (0.3, -0.2, 1.0))
     sim.set_object_pose("cup", T)
-    assert np.allclose(sim.object_pose("cup"), T, atol=1e-9)
+    assert np.allclose(sim.object_pose("cup"), T, atol=exact)
     sim.set_object_pose("cup", scene.body("cup").T_world_body)
     hold(sim, sim.joint_positions(), (-1, -1), 15)
     assert np.allclose(sim.object_pose("cup"), scene.body("cup").T_world_body, atol=1e-3)
@@ -167,7 +203,7 @@ def test_base_and_joints_respect_velocity_limits(sim, spec):
     assert peak[spec.group_indices("base")[0]] > 0.5 * limits[spec.group_indices("base")[0]]
 
 
-def test_generation_backend_tracks_a_reach_that_moves_torso_and_arm_together(spec, scene):
+def test_generation_backend_tracks_a_reach_that_moves_torso_and_arm_together(name, spec, scene):
     """A reach towards a counter (torso bends and turns while the left arm unfolds, 0.6 of the
     velocity limits) with the generator's backend settings: every torso joint stays within 0.03 rad
     of its command (0.011 rad). With the backend's default 20 solver iterations the torso falls 0.28
@@ -178,7 +214,7 @@ def test_generation_backend_tracks_a_reach_that_moves_torso_and_arm_together(spe
     goal = np.array([0, 0, 0, 0.48, -0.06, -0.17, -0.46, 0.86, 1.25, -0.9, -1.12, 1.65, 0.18, 0.05, 0.05,
                      0.6, 0, -1.2, 0, 0.6, 0, 0.05, 0.05])
     torso = spec.group_indices("torso")
-    with make_backend("pybullet", spec, BackendConfig(**GenerationConfig().backend_overrides())) as sim:
+    with make_backend(name, spec, BackendConfig(**GenerationConfig().backend_overrides())) as sim:
         sim.load_scene(floor_only)
         sim.set_robot_q(start)
         n = int(math.ceil(np.max(np.abs(goal - start) / (0.6 * spec.velocity_limits())) / sim.control_dt))
@@ -201,11 +237,10 @@ def test_contacts_are_named_and_oriented(sim, spec):
     assert not sim.contacts(spec.name, "cup")
 
 
-def test_two_backends_live_in_one_process(spec, scene):
-    with make_backend("pybullet", spec) as a, make_backend("pybullet", spec) as b:
+def test_two_backends_live_in_one_process(name, spec, scene):
+    with make_backend(name, spec) as a, make_backend(name, spec) as b:
         a.load_scene(scene)
         b.load_scene(scene)
-        assert a.client != b.client
         q = a.joint_positions()
         target = q.copy()
         target[0] += 0.3
@@ -280,8 +315,8 @@ def _trajectory(sim: SimBackend, actions: list[np.ndarray]) -> list[np.ndarray]:
 
 
 @pytest.mark.parametrize("grasp_mode", GRASP_MODES)
-def test_restore_then_step_repeats_the_trajectory_exactly(spec, scene, kin, grasp_mode):
-    with make_backend("pybullet", spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
+def test_restore_then_step_repeats_the_trajectory_exactly(name, spec, scene, kin, grasp_mode):
+    with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
         sim.load_scene(scene)
         _, (_, q_pre, q_grasp, q_lift) = side_grasp_plan(sim, kin)
         sim.set_robot_q(q_pre)
@@ -296,8 +331,8 @@ def test_restore_then_step_repeats_the_trajectory_exactly(spec, scene, kin, gras
         assert sim.time_s == pytest.approx(start.time_s) and sim.held_object("left") is None
         again = _trajectory(sim, actions[:30])
         assert all(np.array_equal(a, b) for a, b in zip(first, again))
-        # A save drops the contact caches (see PyBulletBackend.save_state): from here on the run
-        # is the one that restoring `middle` repeats, not `first`.
+        # A save may reset solver caches (PyBullet drops its contact caches, SAPIEN resumes from the
+        # unpacked blob): from here on the run is the one that restoring `middle` repeats, not `first`.
         middle = sim.save_state()
         assert np.array_equal(sim.joint_positions(), again[-1][:len(middle.q)])
         if grasp_mode == "assisted":
@@ -323,9 +358,9 @@ def test_state_saver_restores_the_world(sim):
 
 # ---------------------------------------------------------------- grasping
 @pytest.mark.parametrize("grasp_mode", GRASP_MODES)
-def test_scripted_side_grasp_lifts_the_cup(spec, scene, kin, grasp_mode):
-    with make_backend("pybullet", spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
-        assert isinstance(sim, PyBulletBackend)
+def test_scripted_side_grasp_lifts_the_cup(name, spec, scene, kin, grasp_mode):
+    with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
+        assert isinstance(sim, {"pybullet": PyBulletBackend, "sapien": SapienBackend}.get(name, SimBackend))
         sim.load_scene(scene)
         z0, (q_high, q_pre, q_grasp, q_lift) = side_grasp_plan(sim, kin)
         move(sim, sim.joint_positions(), q_high, (-1, -1))
@@ -344,7 +379,7 @@ def test_scripted_side_grasp_lifts_the_cup(spec, scene, kin, grasp_mode):
         if grasp_mode == "physical":  # friction carries the cup: the fingers squeeze with the gripper's force
             for finger in spec.arms["left"].finger_links:
                 squeeze = sum(c.normal_force for c in sim.contacts(spec.name, "cup") if c.link_a == finger)
-                assert squeeze == pytest.approx(spec.gripper.max_force, rel=0.15), finger
+                assert squeeze == pytest.approx(spec.gripper.max_force, rel=tol(name).squeeze_rel), finger
         else:  # the constraint carries it: the fingers hold where they closed, not pushing into its wall
             width = sim.gripper_width("left")
             hold(sim, q_lift, (1, -1), 300)
@@ -354,8 +389,8 @@ def test_scripted_side_grasp_lifts_the_cup(spec, scene, kin, grasp_mode):
         assert sim.object_pose("cup")[2, 3] < z0 + 0.05
 
 
-def test_fingers_stay_within_limits_when_the_squeezed_object_vanishes(spec, scene, kin):
-    with make_backend("pybullet", spec) as sim:
+def test_fingers_stay_within_limits_when_the_squeezed_object_vanishes(name, spec, scene, kin):
+    with make_backend(name, spec) as sim:
         sim.load_scene(scene)
         _, (_, _, q_grasp, _) = side_grasp_plan(sim, kin)
         sim.set_robot_q(q_grasp)
@@ -364,7 +399,7 @@ def test_fingers_stay_within_limits_when_the_squeezed_object_vanishes(spec, scen
         sim.set_object_pose("cup", T_from_xyz_rpy((2.5, -2.5, 0.0)))
         lower, upper = spec.limits(spec.arms["left"].gripper_joints)
         fingers = [spec.joint_names.index(j) for j in spec.arms["left"].gripper_joints]
-        for _ in range(10):
+        for _ in range(20):  # 0.67 s: at the URDF finger speed, 0.3 s from the cup's width to closed
             sim.step(spec.action_from_q(q_grasp, (1, -1)))
             q = sim.joint_positions()[fingers]
             assert np.all(q >= lower - 2e-3) and np.all(q <= upper + 2e-3)

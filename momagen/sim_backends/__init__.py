@@ -23,6 +23,7 @@ from momagen.sim_backends.base import (
     shapes_volume,
 )
 from momagen.sim_backends.pybullet_backend import PyBulletBackend
+from momagen.sim_backends.sapien_backend import SapienBackend
 from momagen.world.robot import RobotSpec
 
 _BACKENDS: dict[str, type[SimBackend]] = {}
@@ -49,6 +50,8 @@ def make_backend(name: str, robot: RobotSpec, config: BackendConfig | None = Non
 
 
 register_backend(PyBulletBackend.name, PyBulletBackend)
+# Registered without SAPIEN installed: making one then says which extra to install.
+register_backend(SapienBackend.name, SapienBackend)
 
 __all__ = [
     "GRASP_MODES",
@@ -60,6 +63,7 @@ __all__ = [
     "MassProperties",
     "PyBulletBackend",
     "RayHits",
+    "SapienBackend",
     "SimBackend",
     "SimState",
     "available_backends",
