@@ -1,13 +1,16 @@
 """Core timings on one CPU core, printed as one JSON object.
 
-    python benchmarks/bench_core.py [--ik-samples 1000] [--seed 0]
+    python benchmarks/bench_core.py [--ik-samples 1000] [--seed 0] [--backend pybullet|sapien|pybullet,sapien|all]
+                                    [--backends-only]
 
 Keys: ``fk_us`` (one frame, full FK), ``ik_arm_ms_median`` / ``ik_arm_success`` (6-D pose of one
 arm, random reachable targets), ``ik_arm_torso_ms_median`` / ``ik_arm_torso_success``,
 ``collision_check_us`` (whole robot, self + furnished room, collision-free poses),
 ``physics_ms_per_control_step`` (demo room, robot moving, 30 Hz), ``render_ms_128`` /
 ``render_ms_256`` (eyes camera, RGB + depth + segmentation, demo room) and
-``raycast_us_per_ray`` (batches of 1000 rays into the room). Targets (issue 2): single-arm IK
+``raycast_us_per_ray`` (batches of 1000 rays into the room); ``physics_ms_per_control_step_gen_60hz``
+/ ``_gen_120hz`` with generation's backend settings at the tasks' physics rates. With several
+backends every backend key is prefixed by its name (``sapien.render_ms_128``). Targets (issue 2): single-arm IK
 median <= 2 ms at >= 0.99 success, collision check <= 50 us, physics <= 1 ms per control step.
 """
 
@@ -26,10 +29,12 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from momagen.errors import UnknownNameError  # noqa: E402
 from momagen.planning.collision import CollisionWorld  # noqa: E402
 from momagen.planning.kinematics import Kinematics  # noqa: E402
 from momagen.planning.motion import joint_ramp  # noqa: E402
-from momagen.sim_backends import make_backend  # noqa: E402
+from momagen.sim_backends import BackendConfig, available_backends, make_backend  # noqa: E402
+from momagen.tamp.config import GenerationConfig  # noqa: E402
 from momagen.world.robot import RobotSpec, load_robot  # noqa: E402
 from momagen.world.scene import load_scene  # noqa: E402
 
@@ -78,40 +83,26 @@ def bench_collision(spec: RobotSpec, world: CollisionWorld, rng: np.random.Gener
     return 1e6 * (time.perf_counter() - t0) / (reps * len(poses))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--ik-samples", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    rng = np.random.default_rng(args.seed)
-    spec = load_robot("r1")
-    scene = load_scene(DEMO_ROOM)
-    kin = Kinematics(spec)
+def bench_backend(name: str, spec: RobotSpec, scene, rng: np.random.Generator) -> dict[str, float]:
+    """Physics, render and ray timings of backend ``name`` in ``scene``. Physics with the default
+    settings (60 Hz) and with generation's (:meth:`GenerationConfig.backend_overrides`) at the tasks'
+    physics rates (60 Hz; 120 Hz for put_dishes_away)."""
     out: dict[str, float] = {}
-
-    q = spec.keyframe_q("untucked")
-    frame = spec.arms["left"].eef_frame
-    n = 20000
-    t0 = time.perf_counter()
-    for _ in range(n):
-        kin.fk(q, frame)
-    out["fk_us"] = 1e6 * (time.perf_counter() - t0) / n
-
-    out["ik_arm_ms_median"], out["ik_arm_success"] = bench_ik(spec, kin, rng, args.ik_samples, with_torso=False)
-    out["ik_arm_torso_ms_median"], out["ik_arm_torso_success"] = bench_ik(spec, kin, rng, args.ik_samples // 2, True)
-    out["collision_check_us"] = bench_collision(spec, CollisionWorld(spec, scene), rng)
-
-    with make_backend("pybullet", spec) as backend:
+    q1 = spec.keyframe_q("untucked", (0.3, 0.1, 0.2))
+    settings = {"": {}}
+    gen = GenerationConfig().backend_overrides()
+    settings.update({f"_gen_{hz}hz": {**gen, "physics_hz": float(hz)} for hz in (60, 120)})
+    for suffix, overrides in settings.items():
+        with make_backend(name, spec, BackendConfig(**overrides)) as backend:
+            backend.load_scene(scene)
+            q0 = backend.joint_positions()
+            actions = [spec.action_from_q(qq) for qq in joint_ramp(spec, q0, q1, backend.control_dt, min_steps=150)]
+            t0 = time.perf_counter()
+            for a in actions:
+                backend.step(a)
+            out[f"physics_ms_per_control_step{suffix}"] = 1e3 * (time.perf_counter() - t0) / len(actions)
+    with make_backend(name, spec) as backend:
         backend.load_scene(scene)
-        q0 = backend.joint_positions()
-        q1 = spec.keyframe_q("untucked", (0.3, 0.1, 0.2))
-        actions = [spec.action_from_q(qq) for qq in joint_ramp(spec, q0, q1, backend.control_dt, min_steps=150)]
-        t0 = time.perf_counter()
-        for a in actions:
-            backend.step(a)
-        out["physics_ms_per_control_step"] = 1e3 * (time.perf_counter() - t0) / len(actions)
         for size in (128, 256):
             backend.render(spec.head_camera, size, size)  # first render builds caches
             reps = 20
@@ -127,7 +118,49 @@ def main() -> None:
         for _ in range(reps):
             backend.ray_cast(origins, ends)
         out["raycast_us_per_ray"] = 1e6 * (time.perf_counter() - t0) / (reps * len(origins))
-    print(json.dumps({k: round(v, 4) for k, v in out.items()}))
+        out["renderer"] = getattr(backend, "renderer", "pybullet_tiny")
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--ik-samples", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--backend", default="pybullet",
+                        help="simulator backend(s) to time: a name, a comma-separated list, or 'all'")
+    parser.add_argument("--backends-only", action="store_true", help="skip the FK, IK and collision timings")
+    args = parser.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    rng = np.random.default_rng(args.seed)
+    spec = load_robot("r1")
+    scene = load_scene(DEMO_ROOM)
+    kin = Kinematics(spec)
+    out: dict[str, float | str] = {}
+
+    if not args.backends_only:
+        q = spec.keyframe_q("untucked")
+        frame = spec.arms["left"].eef_frame
+        n = 20000
+        t0 = time.perf_counter()
+        for _ in range(n):
+            kin.fk(q, frame)
+        out["fk_us"] = 1e6 * (time.perf_counter() - t0) / n
+        out["ik_arm_ms_median"], out["ik_arm_success"] = bench_ik(spec, kin, rng, args.ik_samples, with_torso=False)
+        out["ik_arm_torso_ms_median"], out["ik_arm_torso_success"] = bench_ik(spec, kin, rng, args.ik_samples // 2,
+                                                                              True)
+        out["collision_check_us"] = bench_collision(spec, CollisionWorld(spec, scene), rng)
+
+    names = available_backends() if args.backend == "all" else args.backend.split(",")
+    for name in names:
+        if name not in available_backends():
+            raise SystemExit(str(UnknownNameError("backend", name, available_backends())))
+    per_backend = {name: bench_backend(name, spec, scene, rng) for name in names}
+    if len(names) == 1:
+        out.update(per_backend[names[0]])
+    else:
+        out.update({f"{name}.{key}": value for name, timings in per_backend.items() for key, value in timings.items()})
+    print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in out.items()}))
 
 
 if __name__ == "__main__":

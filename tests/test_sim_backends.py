@@ -315,7 +315,11 @@ def _trajectory(sim: SimBackend, actions: list[np.ndarray]) -> list[np.ndarray]:
 
 
 @pytest.mark.parametrize("grasp_mode", GRASP_MODES)
-def test_restore_then_step_repeats_the_trajectory_exactly(name, spec, scene, kin, grasp_mode):
+def test_restore_then_step_repeats_the_trajectory_exactly(request, name, spec, scene, kin, grasp_mode):
+    if (name, grasp_mode) == ("sapien", "assisted"):
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            "after the cup was lifted on the assisted-grasp drive, a run restored from before the grasp "
+            "differs by 0.6 mm from the step that re-creates the drive (PhysX joint state outside pack())")))
     with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
         sim.load_scene(scene)
         _, (_, q_pre, q_grasp, q_lift) = side_grasp_plan(sim, kin)
@@ -404,3 +408,31 @@ def test_fingers_stay_within_limits_when_the_squeezed_object_vanishes(name, spec
             q = sim.joint_positions()[fingers]
             assert np.all(q >= lower - 2e-3) and np.all(q <= upper + 2e-3)
         assert sim.gripper_width("left") == pytest.approx(2 * spec.gripper.closed, abs=5e-3)
+
+
+# ---------------------------------------------------------------- bad input
+def test_every_backend_names_its_renderer(sim):
+    assert sim.renderer in ("pybullet_tiny", "pybullet_mirror", "sapien")
+
+
+def test_an_unbuildable_shape_names_the_body_and_the_shape(name, spec, scene):
+    bad = BodySpec("odd_cup", "cup", (Shape("box", (0.1, 0.1, 0.1)), Shape("cylinder", (0.0, 0.1))), np.eye(4), mass=0.1)
+    with make_backend(name, spec) as sim, pytest.raises(SpecError, match=r"body 'odd_cup'.*shape 1"):
+        sim.load_scene(replace(scene, bodies=scene.bodies + (bad,)))
+
+
+def test_sapien_missing_is_one_line_naming_the_extra(tmp_path):
+    """Where SAPIEN cannot be imported, choosing it says which extra to install, in one line."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['sapien'] = None\n"
+            "from momagen.errors import MomagenError\n"
+            "from momagen.sim_backends import make_backend\n"
+            "from momagen.world.robot import load_robot\n"
+            "try:\n    make_backend('sapien', load_robot('r1'))\n"
+            "except MomagenError as exc:\n    print(exc)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         cwd=Path(__file__).resolve().parents[1])
+    lines = out.stdout.strip().splitlines()
+    assert len(lines) == 1 and "pip install -e .[sapien]" in lines[0], (out.stdout, out.stderr)

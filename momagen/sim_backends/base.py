@@ -273,6 +273,27 @@ def shapes_volume(shapes: tuple[Shape, ...] | list[Shape]) -> float:
     return float(sum(_shape_volume_inertia(s.kind, s.size)[0] for s in shapes))
 
 
+_SHAPE_SIZES = {"box": 3, "cylinder": 2, "sphere": 1}
+
+
+def check_shapes(body: BodySpec) -> None:
+    """A :class:`SpecError` naming the body and the shape when a shape of ``body`` is not a primitive
+    every backend builds (box, cylinder, sphere with positive finite sizes and a finite pose)."""
+    for index, shape in enumerate(body.shapes):
+        where = f"body '{body.name}' (kind {body.kind}), shape {index}"
+        field_name = f"bodies.{body.name}.shapes[{index}]"
+        if shape.kind not in _SHAPE_SIZES:
+            raise SpecError("<scene>", field_name, f"{where}: backends build {', '.join(_SHAPE_SIZES)}, not '{shape.kind}'")
+        size = tuple(shape.size)
+        if len(size) != _SHAPE_SIZES[shape.kind] or not all(
+                isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in size):
+            raise SpecError("<scene>", field_name,
+                            f"{where}: a {shape.kind} needs {_SHAPE_SIZES[shape.kind]} positive sizes (m), got {size}")
+        T = np.asarray(shape.T_body_shape, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise SpecError("<scene>", field_name, f"{where}: T_body_shape must be a finite 4x4 transform")
+
+
 def mass_properties(body: BodySpec) -> MassProperties:
     """Centre of mass and inertia of ``body`` from its colliding shapes (all shapes if none collide),
     for backends that need them explicitly. Static bodies get the identity frame."""
@@ -299,6 +320,9 @@ class SimBackend(abc.ABC):
     """
 
     name: ClassVar[str] = "abstract"
+    renderer: ClassVar[str] = ""
+    """What renders :meth:`render_view` (``pybullet_tiny``, ``pybullet_mirror``, ...), for dataset
+    attributes: images from different renderers differ."""
 
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
         self.robot = robot

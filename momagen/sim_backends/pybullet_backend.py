@@ -65,6 +65,7 @@ from momagen.sim_backends.base import (
     RayHits,
     SimBackend,
     SimState,
+    check_shapes,
     mass_properties,
     shapes_volume,
 )
@@ -126,6 +127,7 @@ class PyBulletBackend(SimBackend):
     are exposed for PyBullet-specific code and tests."""
 
     name = "pybullet"
+    renderer = "pybullet_tiny"
 
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
         super().__init__(robot, config)
@@ -225,6 +227,7 @@ class PyBulletBackend(SimBackend):
         Dynamic bodies use reduced coordinates even when rigid: maximal-coordinate ones step
         faster, but a restored state does not repeat exactly with them. Static bodies, which have
         no dynamic state, use the cheaper maximal coordinates."""
+        check_shapes(body)
         cid, cfg = self.client, self.config
         colliding = [s for s in body.shapes if s.collide]
         col_chunks = [colliding[i:i + _MAX_SHAPES] for i in range(0, len(colliding), _MAX_SHAPES)]

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from momagen.errors import MomagenError, SpecError
-from momagen.sim_backends.base import BackendConfig, mass_properties
+from momagen.sim_backends.base import BackendConfig, check_shapes, mass_properties
 from momagen.world.bodies import BodySpec, Shape
 from momagen.world.geometry import matrix_to_quat
 from momagen.world.robot import RobotSpec
@@ -35,7 +35,6 @@ INSTALL_HINT = "pip install -e .[sapien]"
 ROBOT_COLLISION_ID = 1
 """Collision "id group" (word 3) of every robot shape: ignore bits (word 2) act only within it."""
 _NO_SELF_COLLISION_BIT = 1 << 31
-_SHAPE_SIZES = {"box": 3, "cylinder": 2, "sphere": 1}
 # SAPIEN's cylinders lie along their x axis, momagen's (like URDF's) along z: a quarter turn about y.
 _Q_X_TO_Z_WXYZ = (math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0)
 
@@ -97,22 +96,6 @@ def robot_collision_groups(robot: RobotSpec, self_collision: bool) -> dict[str, 
     return {link: [1, 1, bits, ROBOT_COLLISION_ID] for link, bits in ignore.items()}
 
 
-def check_shape(body: BodySpec, index: int, shape: Shape) -> None:
-    """A :class:`SpecError` naming the body and the shape when SAPIEN cannot build ``shape``."""
-    where = f"body '{body.name}' (kind {body.kind}), shape {index}"
-    if shape.kind not in _SHAPE_SIZES:
-        raise SpecError("<scene>", f"bodies.{body.name}.shapes[{index}]",
-                        f"{where}: the sapien backend builds {', '.join(_SHAPE_SIZES)}, not '{shape.kind}'")
-    size = tuple(shape.size)
-    if len(size) != _SHAPE_SIZES[shape.kind] or not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0
-                                                        for v in size):
-        raise SpecError("<scene>", f"bodies.{body.name}.shapes[{index}]",
-                        f"{where}: a {shape.kind} needs {_SHAPE_SIZES[shape.kind]} positive sizes (m), got {size}")
-    T = np.asarray(shape.T_body_shape, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise SpecError("<scene>", f"bodies.{body.name}.shapes[{index}]", f"{where}: T_body_shape must be a finite 4x4")
-
-
 def collision_shape(shape: Shape, material: Any, patch_radius_m: float) -> Any:
     """The PhysX collision shape of a checked :class:`Shape`, placed in its body frame."""
     sapien, physx = import_sapien()
@@ -136,8 +119,7 @@ def build_body(scene: Any, body: BodySpec, config: BackendConfig) -> tuple[Any, 
     to the renderer. Static bodies get the config's torsional friction as a patch radius
     (``spinning_friction / friction``: PhysX bounds the torque by mu * normal force * radius)."""
     sapien, physx = import_sapien()
-    for i, shape in enumerate(body.shapes):
-        check_shape(body, i, shape)
+    check_shapes(body)
     material = physx.PhysxMaterial(float(body.friction), float(body.friction), 0.0)
     patch = config.spinning_friction / body.friction if body.is_static and body.friction > 0 else 0.0
     if body.is_static:
