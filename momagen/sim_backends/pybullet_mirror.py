@@ -4,8 +4,8 @@ shapes of the robot and the scene, posed from the simulating backend before each
 The mirror never steps. Its bodies are created in the order robot, then scene bodies, so their
 PyBullet unique ids are 0 (robot) and 1..N (the scene bodies in scene order): the ids of the
 segmentation images, which the owning backend uses as its body ids too. Measured with SAPIEN
-3.0.3 in ``demo_room``: posing the mirror costs about 0.1 ms, a 128x128 frame about 5 ms (the
-TinyRenderer itself; see ``benchmarks/bench_core.py``).
+3.0.3 in ``demo_room`` (``benchmarks/bench_core.py``): the eyes camera at 128x128 in 6.3 ms and at
+256x256 in 27 ms, posing included (PyBullet's own: 7.0 and 21 ms).
 """
 
 from __future__ import annotations

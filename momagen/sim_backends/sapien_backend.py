@@ -16,8 +16,10 @@ position motor, with ``D = effort / (0.05 * velocity limit)`` so that it saturat
 when the velocity error exceeds 5 % of the limit. PhysX drives are implicit, so no gain is too
 stiff. A finger blocked by an object short of its target saturates at ``max_force``: that is the
 squeeze, with no switching (PyBullet needs an explicit torque because its iterative motor only
-reaches ~7 N). The two fingers of a gripper are coupled by a PhysX fixed tendon (``q1 - q2``
-held at 0, like PyBullet's gear constraint).
+reaches ~7 N). The two fingers of a closing gripper are kept symmetric by shifting drive force
+from one to the other (:meth:`SapienBackend._centre_fingers`), in place of PyBullet's gear
+constraint; measured in the grasp test, each finger then presses the lifted cup with 49-51 N of
+the 60 N (PyBullet: 60 N within 15 %).
 
 Differences from the PyBullet backend that PhysX imposes (measured in ``demo_room``):
 
@@ -30,7 +32,9 @@ Differences from the PyBullet backend that PhysX imposes (measured in ``demo_roo
   of ``spinning / friction``;
 * ``sleep_after_s`` is not honoured: PhysX sleeping is off, because its sleep state is not part of
   ``pack()`` and a restored run then differs (2 mm after 20 steps of squeezing the cup); every
-  body is simulated every step (0.5 ms per control step in ``demo_room`` at 60 Hz anyway);
+  body is simulated every step (0.71 ms per control step in ``demo_room`` at 60 Hz with the robot
+  moving, 1.96 ms with generation's 100 solver iterations, 4.5 ms with those at 120 Hz; PyBullet
+  0.55, 1.07 and 2.28 ms, ``benchmarks/bench_core.py``);
 * contacts are those of the last physics step: after a teleport or a restore they are stale until
   the next :meth:`step` (PyBullet re-runs collision detection);
 * the solver is TGS with ``solver_iterations`` position iterations and 1 velocity iteration.
@@ -38,6 +42,8 @@ Differences from the PyBullet backend that PhysX imposes (measured in ``demo_roo
 Save and restore: ``PhysxCpuSystem.pack()`` is exact, provided every branch resumes from the
 unpacked blob, so :meth:`save_state` unpacks right after packing (as PyBullet's save rebuilds its
 contact caches). Assisted-grasp drives are not part of the blob and are rebuilt on both branches.
+Not matched: once an assisted grasp has lifted the cup, a run restored from before the grasp is
+0.6 mm off from the step that re-creates the drive (the physical-grasp run repeats bit for bit).
 """
 
 from __future__ import annotations
