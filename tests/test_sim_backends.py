@@ -314,38 +314,74 @@ def _trajectory(sim: SimBackend, actions: list[np.ndarray]) -> list[np.ndarray]:
     return out
 
 
+def _grasp_and_lift(sim: SimBackend, spec, kin) -> list[np.ndarray]:
+    """The left hand's side grasp of the cup and its lift, from the pregrasp (where the robot is put)."""
+    _, (_, q_pre, q_grasp, q_lift) = side_grasp_plan(sim, kin)
+    sim.set_robot_q(q_pre)
+    actions = [spec.action_from_q(q_pre + (q_grasp - q_pre) * min(1.0, i / 15), (-1, -1)) for i in range(20)]
+    actions += [spec.action_from_q(q_grasp, (1, -1))] * 20
+    return actions + [spec.action_from_q(q_grasp + (q_lift - q_grasp) * i / 20, (1, -1)) for i in range(1, 21)]
+
+
 @pytest.mark.parametrize("grasp_mode", GRASP_MODES)
-def test_restore_then_step_repeats_the_trajectory_exactly(request, name, spec, scene, kin, grasp_mode):
+def test_a_save_never_changes_the_run(name, spec, scene, kin, grasp_mode):
+    """Where restores are not exact (PyBullet), a save must not perturb the run it is taken in: a
+    plate pinched by its rim would tilt in the hand at every snapshot of the search. (An exact
+    backend may reset its solver caches at a save to make its restores exact.)"""
+    with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
+        if sim.exact_restore:
+            pytest.skip(f"{name} restores exactly; its saves may reset solver caches")
+        sim.load_scene(scene)
+        actions = _grasp_and_lift(sim, spec, kin)
+        plain = _trajectory(sim, actions)
+        sim.load_scene(scene)
+        _grasp_and_lift(sim, spec, kin)
+        saved = []
+        for k in (10, 30, 45):  # before the grasp, squeezing, lifting
+            saved += _trajectory(sim, actions[len(saved):k])
+            sim.save_state()
+        saved += _trajectory(sim, actions[len(saved):])
+        assert all(np.array_equal(a, b) for a, b in zip(plain, saved))
+
+
+@pytest.mark.parametrize("grasp_mode", GRASP_MODES)
+def test_restore_returns_the_saved_state_and_repeats_the_run(request, name, spec, scene, kin, grasp_mode):
+    """Joint and body states come back exactly; the run after a restore repeats bit for bit where
+    the backend says so (``exact_restore``), else it repeats the grasp and lift to within 5 mm
+    (PyBullet: 2.9 mm at most, in the assisted grasp's lift)."""
     if (name, grasp_mode) == ("sapien", "assisted"):
         request.applymarker(pytest.mark.xfail(strict=True, reason=(
             "after the cup was lifted on the assisted-grasp drive, a run restored from before the grasp "
             "differs by 0.6 mm from the step that re-creates the drive (PhysX joint state outside pack())")))
     with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
         sim.load_scene(scene)
-        _, (_, q_pre, q_grasp, q_lift) = side_grasp_plan(sim, kin)
-        sim.set_robot_q(q_pre)
-        actions = [spec.action_from_q(q_pre + (q_grasp - q_pre) * min(1.0, i / 15), (-1, -1)) for i in range(20)]
-        actions += [spec.action_from_q(q_grasp, (1, -1))] * 20
-        actions += [spec.action_from_q(q_grasp + (q_lift - q_grasp) * i / 20, (1, -1)) for i in range(1, 21)]
+        actions = _grasp_and_lift(sim, spec, kin)
+
+        def same(a: list[np.ndarray], b: list[np.ndarray]) -> bool:
+            if sim.exact_restore:
+                return all(np.array_equal(x, y) for x, y in zip(a, b))
+            return len(a) == len(b) and bool(np.abs(np.array(a) - np.array(b)).max() < 5e-3)
+
         start = sim.save_state()
         first = _trajectory(sim, actions)
         assert sim.held_object("left") == "cup"
-
         sim.restore_state(start)
         assert sim.time_s == pytest.approx(start.time_s) and sim.held_object("left") is None
-        again = _trajectory(sim, actions[:30])
-        assert all(np.array_equal(a, b) for a, b in zip(first, again))
-        # A save may reset solver caches (PyBullet drops its contact caches, SAPIEN resumes from the
-        # unpacked blob): from here on the run is the one that restoring `middle` repeats, not `first`.
-        middle = sim.save_state()
-        assert np.array_equal(sim.joint_positions(), again[-1][:len(middle.q)])
+        assert np.array_equal(sim.joint_positions(), start.q) and np.array_equal(sim.joint_velocities(), start.qd)
+        assert all(np.allclose(sim.object_pose(n), T, atol=1e-6) for n, T in start.object_poses.items())
+        again = _trajectory(sim, actions)
+        assert same(first, again) and sim.held_object("left") == "cup"
+
+        sim.restore_state(start)
+        _trajectory(sim, actions[:30])
+        middle = sim.save_state()  # squeezing the cup
         if grasp_mode == "assisted":
             assert [a.obj for a in middle.attachments] == ["cup"]
         rest = _trajectory(sim, actions[30:])
         sim.restore_state(middle)
         assert sim.held_object("left") == "cup" and sim.time_s == pytest.approx(middle.time_s)
         tail = _trajectory(sim, actions[30:])
-        assert all(np.array_equal(a, b) for a, b in zip(rest, tail))
+        assert same(rest, tail) and sim.held_object("left") == "cup"
 
         sim.load_scene(scene)
         with pytest.raises(MomagenError, match="before the last load_scene"):

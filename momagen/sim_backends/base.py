@@ -323,6 +323,12 @@ class SimBackend(abc.ABC):
     renderer: ClassVar[str] = ""
     """What renders :meth:`render_view` (``pybullet_tiny``, ``pybullet_mirror``, ...), for dataset
     attributes: images from different renderers differ."""
+    exact_restore: ClassVar[bool] = True
+    """Whether restoring a state and stepping repeats what followed its save bit for bit (a save
+    may then reset solver caches, changing the run slightly: SAPIEN resumes from its packed blob).
+    A backend whose engine keeps caches it cannot save (PyBullet's contact manifolds) sets False:
+    its saves must never change the run, and restoring repeats it only approximately. Every
+    backend restores joint and body states exactly."""
 
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
         self.robot = robot
@@ -433,16 +439,14 @@ class SimBackend(abc.ABC):
 
     @abc.abstractmethod
     def save_state(self) -> SimState:
-        """Snapshot everything that determines the future of the simulation.
-
-        A backend may have to reset solver caches to make that possible (PyBullet does), so a
-        save can change the run that follows it slightly; what it guarantees is that restoring
-        the snapshot and stepping repeats that run bit for bit."""
+        """Snapshot the simulation: joint and body states and the backend's own (targets, gripper
+        commands, attachments); see :attr:`exact_restore` for what a save may change."""
 
     @abc.abstractmethod
     def restore_state(self, state: SimState) -> None:
-        """Return to ``state``: the same actions then give the steps that followed its save, bit
-        for bit. States are only valid for the backend and scene load that saved them."""
+        """Return to ``state``: every joint and body exactly as saved; with :attr:`exact_restore`
+        the same actions then give the steps that followed its save bit for bit. States are only
+        valid for the backend and scene load that saved them."""
 
     @contextmanager
     def state_saver(self) -> Iterator[SimState]:

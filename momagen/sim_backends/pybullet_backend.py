@@ -28,16 +28,20 @@ Things about PyBullet that this module works around:
   crashes the process): bodies with more shapes carry the rest on fixed links.
 * A multibody whose base inertial frame is rotated gets its collision shapes misplaced, so the
   inertial frames are kept axis-aligned.
-* Bullet caches contact points between steps and ``saveState``/``restoreState`` do not bring them
-  back faithfully (a compound body's contact manifolds are all restored from the first saved
-  one), so a restored run drifts from the original by 1e-10 to 1e-4; maximal-coordinate rigid
-  bodies do not even repeat from one restore to the next. Here a state is the exact joint and
-  body states plus the backend's own state, and saving or restoring empties the contact caches:
-  restore-then-step repeats what followed the save bit for bit. The price is that a save itself
-  perturbs the run a little (cached contact points and friction anchors are rebuilt), so a run
-  that saves midway is not bit-identical to one that does not.
+* Bullet caches contact points between steps (a persistent manifold per body pair gains about
+  one point per step, up to four, with its friction anchors), and ``saveState``/``restoreState``
+  do not bring them back faithfully (a compound body's contact manifolds are all restored from
+  the first saved one). Here a state is the exact joint and body states plus the backend's own
+  state; the caches are neither saved nor emptied. So a save never changes the run (saving
+  midway and going on is bit-identical to not saving), and a restore puts every joint and body
+  exactly where it was, but the steps after it start from the caches the simulator has then and
+  repeat what followed the save only approximately (deterministically: the same calls give the
+  same run). Emptying the caches instead (this backend did, to make restore-then-step exact) costs
+  a held object every point but one per finger: a plate pinched by its rim tilts in the hand at
+  each save or restore, and put_dishes_away's source demo, replayed with a save and restore every
+  97 steps, drops plate_b 0.32 m off the stack, where without them, or with caches kept, it stacks.
 * Resting bodies sleep (``BackendConfig.sleep_after_s``; :mod:`momagen.sim_backends.pybullet_sleep`).
-  Bullet's sleep timers cannot be read or set, so saving and restoring also wake every body and
+  Bullet's sleep timers cannot be read or set, so restoring also wakes every body and
   zero its timer, with one extra physics step whose motion the restore then overwrites.
 * ``rayTestBatch`` returns one result fewer than asked for a batch of exactly its maximum size,
   and refuses larger ones: rays go in chunks one smaller.
@@ -77,7 +81,6 @@ from momagen.world.robot import RobotSpec
 from momagen.world.scene import SceneSpec
 
 _SCENE_TOKENS = itertools.count(1)
-_FAR_M = 1.0e4  # where _clear_contact_cache parks moving bodies, far from everything
 _TOUCH_TOLERANCE_M = 1e-3  # a contact point at most this far apart counts as touching
 _MAX_SHAPES = 16  # PyBullet shape arrays keep only 16 shapes (and a longer visual array crashes)
 _VISUAL_LINK_MASS_SHARE = 1e-3  # mass share of a link that carries only visual shapes
@@ -128,6 +131,7 @@ class PyBulletBackend(SimBackend):
 
     name = "pybullet"
     renderer = "pybullet_tiny"
+    exact_restore = False  # contact caches are not part of a state (see the module docstring)
 
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
         super().__init__(robot, config)
@@ -569,8 +573,6 @@ class PyBulletBackend(SimBackend):
             attachments=tuple(Attachment(side, g.obj, T_inv(self.link_pose(self.arm(side).palm_link))
                                          @ self.object_pose(g.obj)) for side, g in self._grips.items()),
             native=native)
-        # Continue from the restored state, so that going on now and restoring later start alike.
-        self.restore_state(state)
         return state
 
     def restore_state(self, state: SimState) -> None:
@@ -594,28 +596,9 @@ class PyBulletBackend(SimBackend):
         self._step_count = native.step_count
         self._squeezing = set(native.squeezing)
         self._send_targets()
-        self._clear_contact_cache()
-
-    def _clear_contact_cache(self) -> None:
-        """Drop Bullet's contact caches (cached points, friction anchors) without changing any state.
-
-        Bullet keeps contact points across steps, so the next step depends on more than body
-        states, and PyBullet's own restoreState matches a compound body's several contact
-        manifolds with one saved manifold. Saving and restoring both start from empty caches
-        instead: every moving body is sent far away for one collision pass and put back, and a
-        second pass finds the current contacts afresh (their normal forces read 0 until a step).
-        """
-        cid = self.client
-        movers = [self.robot_uid] + sorted(self._dynamic_uids)
-        poses = [p.getBasePositionAndOrientation(u, physicsClientId=cid) for u in movers]
-        speeds = [p.getBaseVelocity(u, physicsClientId=cid) for u in movers]
-        for k, u in enumerate(movers):
-            p.resetBasePositionAndOrientation(u, (_FAR_M + 50.0 * k, _FAR_M, _FAR_M), poses[k][1], physicsClientId=cid)
+        # Contact points of the restored poses for contacts()/held_object(); Bullet's contact caches
+        # (manifolds, friction anchors) are kept, not emptied: see the module docstring.
         p.performCollisionDetection(physicsClientId=cid)
-        for u, (pos, quat), (lin, ang) in zip(movers, poses, speeds):
-            p.resetBasePositionAndOrientation(u, pos, quat, physicsClientId=cid)
-            p.resetBaseVelocity(u, lin, ang, physicsClientId=cid)
-        p.performCollisionDetection(physicsClientId=cid)  # fresh contact points for contacts()/held_object()
 
     # ---------------------------------------------------------------- sensing
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,

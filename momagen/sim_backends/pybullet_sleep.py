@@ -1,4 +1,4 @@
-"""Resting bodies sleep in PyBullet, without breaking exact save/restore.
+"""Resting bodies sleep in PyBullet, and restores still put every body back exactly.
 
 Most of a control step's physics is the contact rows of objects that just stand on furniture (in
 ``demo_room`` the plate's foot ring, the chair's legs, the cup and the plant pot give 56 contact
@@ -16,11 +16,12 @@ touches it. :class:`Sleepers` decides when a body sleeps and keeps that decision
 * A body moved by hand (``set_object_pose``) is woken (it may then wait one physics step before it
   falls).
 * Bullet's sleep timers and sleep flags cannot be read or set, and a woken body only starts moving
-  one physics step later. So a restored state cannot carry them; instead every save and restore
-  starts from one canonical sleep state: all bodies awake with their timers at zero. :meth:`reset`
-  gets there with one physics step taken with sleeping disabled, whose motion the caller then
-  overwrites with the exact state it restores. Restoring therefore repeats the run that followed
-  the save bit for bit, as before.
+  one physics step later. So a restored state cannot carry them; instead every restore starts
+  from one canonical sleep state: all bodies awake with their timers at zero. :meth:`reset` gets
+  there with one physics step taken with sleeping disabled, whose motion the caller then
+  overwrites with the exact state it restores. A save leaves sleep alone (it never changes the
+  run), so what sleeps after a restore can differ from what slept after the save: one more reason
+  why PyBullet's restores repeat a run only approximately.
 """
 
 from __future__ import annotations
