@@ -23,10 +23,13 @@ from momagen.sim_backends import SimBackend
 DISTURB_M = 0.02
 """A non-task body whose origin moved farther than this (m) was knocked by the robot (or by what it holds)."""
 
-COLLISION_N = 10.0
+COLLISION_N = 20.0
 """A robot link pressing on a body it should not touch harder than this (N, normal force of one
-contact point in the last physics step) collides with it. Below it are grazes the planner's
-margin cannot rule out and that move nothing (see the README's "Execution monitor")."""
+contact point in the last physics step) collides with it: about the contact force at which a
+collaborative arm's default collision detection stops it (a Franka's is 20 N). Below it are
+brushes that move nothing; measured over 49 generation attempts of the four tasks: at most 14 N (a
+finger on the shelf board as it set a plate down, put_dishes_away D2) and 1.1 N (a gripper on D2
+clutter), where a base that drove into a table pressed 5 kN."""
 
 
 class ExecutionFailed(Exception):
@@ -61,7 +64,7 @@ class ExecutionMonitor:
         for c in self.backend.contacts(self.robot):
             if c.normal_force <= COLLISION_N or c.body_b in self.allowed or c.body_b == self.robot:
                 continue
-            raise ExecutionFailed("execution_collision", f"{c.link_a} x {c.body_b} pressed {c.normal_force:.0f} N "
+            raise ExecutionFailed("execution_collision", f"{c.link_a} x {c.body_b} pressed {c.normal_force:.1f} N "
                                                          f"(> {COLLISION_N:g} N) at step {step}", ((c.link_a, c.body_b),))
         for name in self.names:
             moved = float(np.linalg.norm(self.backend.object_pose(name)[:3, 3] - self.rest[name]))
