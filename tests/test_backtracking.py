@@ -61,11 +61,10 @@ START_BACK_M = 1.2  # the robot starts this far behind the standing pose, facing
 # margin (2 cm) the search would not drive into it at all.
 UNTIMED = replace(GenerationConfig(), max_seconds_per_attempt=math.inf, base_margin_m=0.0)
 WITHOUT = replace(UNTIMED, plans_per_phase=1)
-# Before the execution monitor, 3 (the default) solved this seed and 4 left a plan of slack. Now
-# three of the plans from bases outside the slot fail as execution_collision: driving past the
-# upper cupboard, a finger presses on it at 28-70 N, its commanded position 1-5 mm inside it
-# (drive paths are collision checked every 2 cm or 0.02 rad, with no margin for the hands), so 8.
-WITH = replace(UNTIMED, plans_per_phase=8)
+# The default of 3 solves this seed too; 4 leaves a plan of slack. (Seeds 1-7 pass with 4. With seed 0
+# a perturbation of the first base fits the slot and, with its two arm IK solutions, adds two more
+# trapped plans: it needs 6 plans per phase and ~45 s.)
+WITH = replace(UNTIMED, plans_per_phase=4)
 
 
 @dataclass(frozen=True)

@@ -246,7 +246,8 @@ class Navigator:
         from when it is behind (:func:`~.gaze.aim_torso`), then time the drive with the torso
         blending from there to ``q_arrive``'s torso (:meth:`timed_drive`) and re-aim it along the way
         (:func:`~.gaze.gaze_torso_path`). Where that collides, the torso keeps the blend
-        (:func:`~.gaze.clear_gaze_path`)."""
+        (:func:`~.gaze.clear_gaze_path`); where the aim or the blend collides, the robot drives in
+        its driving pose, as the base path was checked."""
         cmd = self.cmd
         rows = np.repeat(cmd.q_cmd[None], len(base_path), axis=0)
         rows[:, self.base_idx] = base_path
@@ -254,20 +255,34 @@ class Navigator:
             bearing = float(gaze.bearings_along(rows, self.base_idx, point[:2])[0])
             q_aim = cmd.q_cmd.copy()
             q_aim[self.torso_idx] = gaze.aim_torso(self.kin, cmd.q_cmd, point, bearing, self.rng)
+        # The base path was checked with the torso of the driving pose; the aim and the torso's
+        # blend to the arrival torso along the drive swing the arms, so they are checked too. Where
+        # they collide, the robot drives as checked (the torso settles at the goal, see drive).
+        collides = cmd.world.in_collision
+        with self.tree.timed("base_planning"):
+            blocked = collides(q_aim) or any(collides(q) for q in self.timed_drive(base_path, q_arrive[self.torso_idx],
+                                                                                  q_aim))
+        if blocked:
+            log.info("phase %d: the aimed torso collides along the drive; driving in the driving pose", i)
+            return self.timed_drive(base_path)
         moving = cmd.moving_joints(q_aim)
         if moving.size and not cmd.follow_joint_path(q_aim, moving).success:
             log.info("phase %d: no path to aim the eyes before driving", i)
+            return self.timed_drive(base_path)
         qs = self.timed_drive(base_path, q_arrive[self.torso_idx])
         with self.tree.timed("base_planning"):
             return gaze.gaze_torso_path(self.kin, qs, point, self.rng, self.backend.control_dt,
                                               collides=cmd.world.in_collision)
 
-    def timed_drive(self, base_path: np.ndarray, torso_end: np.ndarray | None = None) -> np.ndarray:
+    def timed_drive(self, base_path: np.ndarray, torso_end: np.ndarray | None = None,
+                    q_start: np.ndarray | None = None) -> np.ndarray:
         """(T, n) commanded rows of the drive along ``base_path`` (the base at ``drive_speed`` of its
-        limits, everything else as commanded now). With ``torso_end`` the torso blends linearly from
-        where it is to it along the path at no more than ``arm_speed`` of its limits, and a short
-        drive is slowed so that the torso arrives in time: row to row, no joint outruns its motor."""
-        cfg, vel, q_cmd = self.config, self.spec.velocity_limits(), self.cmd.q_cmd
+        limits, everything else as in ``q_start``, default: as commanded now). With ``torso_end`` the
+        torso blends linearly from there to it along the path at no more than ``arm_speed`` of its
+        limits, and a short drive is slowed so that the torso arrives in time: row to row, no joint
+        outruns its motor."""
+        cfg, vel = self.config, self.spec.velocity_limits()
+        q_cmd = self.cmd.q_cmd if q_start is None else q_start
         cols, caps = [base_path], [cfg.drive_speed * vel[self.base_idx]]
         if torso_end is not None:
             progress = np.concatenate([[0.0], np.cumsum(np.max(np.abs(np.diff(base_path, axis=0)) / caps[0], axis=1))])
