@@ -388,6 +388,34 @@ def test_restore_returns_the_saved_state_and_repeats_the_run(request, name, spec
             sim.restore_state(start)
 
 
+def test_a_state_saver_that_moves_the_robot_leaves_a_friction_grasp_as_it_was(name, spec, scene, kin):
+    """The search's visibility checks move the robot inside a state saver (away from what it holds,
+    which stays behind). Restoring must leave the friction grasp as a saver that moved nothing does:
+    PyBullet used to take its canonical sleep step in the moved configuration, whose collision
+    detection dropped the fingers' contact manifolds, and the cup, squeezed again from one new
+    contact point (or none) per finger, was knocked out of the hand on the next step (put_dishes_away
+    lost plate_a so at D0: 0.86 m from the palm one step after such a restore)."""
+    with make_backend(name, spec, BackendConfig(grasp_mode="physical")) as sim:
+
+        def run(move: bool) -> list[np.ndarray]:
+            sim.load_scene(scene)
+            actions = _grasp_and_lift(sim, spec, kin)
+            out = []
+            for k in (30, 45):  # squeezing, lifting
+                out += _trajectory(sim, actions[len(out):k])
+                with sim.state_saver():
+                    if move:
+                        q = sim.joint_positions()
+                        q[spec.group_indices("base")] += (1.0, 0.5, 0.3)
+                        sim.set_robot_q(q)
+            out += _trajectory(sim, actions[len(out):])
+            assert sim.held_object("left") == "cup"
+            return out
+
+        still, moved = run(False), run(True)
+        assert np.abs(np.array(still) - np.array(moved)).max() < 1e-6
+
+
 def test_state_saver_restores_the_world(sim):
     before = sim.object_pose("cup")
     with sim.state_saver():

@@ -332,15 +332,12 @@ class PyBulletBackend(SimBackend):
                 self._release(side)
         self._send_targets()
         cid, uid = self.client, self.robot_uid
-        squeeze = [i for side in self._squeezing for i in self._fingers[side][0]]
-        squeeze_force = [self._squeeze_sign * self.robot.gripper.max_force] * len(squeeze)
         for _ in range(self.config.substeps):
-            if squeeze:  # a joint torque lasts one physics step
-                p.setJointMotorControlArray(uid, squeeze, p.TORQUE_CONTROL, forces=squeeze_force, physicsClientId=cid)
+            squeezing = bool(self._squeezing)
+            self._apply_squeeze()  # a joint torque lasts one physics step
             p.stepSimulation(physicsClientId=cid)
-            if squeeze and self._stop_runaway_fingers():
-                squeeze = [i for side in self._squeezing for i in self._fingers[side][0]]
-                squeeze_force = squeeze_force[:len(squeeze)]
+            if squeezing:
+                self._stop_runaway_fingers()
         self._step_count += 1
         self._update_squeeze()
         if self.config.grasp_mode == "assisted":
@@ -579,9 +576,22 @@ class PyBulletBackend(SimBackend):
         if state.backend != self.name or state.scene_token != self._scene_token or not isinstance(
                 state.native, _Native):
             raise MomagenError("restore_state: this state was saved by another backend or before the last load_scene")
+        self._put_state(state)
+        # The canonical sleep state takes one physics step (see pybullet_sleep). It is taken here, at
+        # the restored state, and overwritten: a step in the configuration being left (a sampler's
+        # set_robot_q in a state_saver, say) would run collision detection there, drop the contact
+        # manifolds of every grasp it pulled apart, and leave a squeezed plate one new point per
+        # finger (or none) at the restored state, from which it slips out of the hand.
+        if self._sleepers.reset(before_step=self._apply_squeeze):
+            self._put_state(state)
+        # Contact points of the restored poses for contacts()/held_object(); Bullet's contact caches
+        # (manifolds, friction anchors) are kept, not emptied: see the module docstring.
+        p.performCollisionDetection(physicsClientId=self.client)
+
+    def _put_state(self, state: SimState) -> None:
+        """Every joint, body, grip and command of ``state`` (no physics step, no collision detection)."""
         native: _Native = state.native
         cid, uid = self.client, self.robot_uid
-        self._sleepers.reset()  # takes a physics step: everything below is set afterwards
         for side in list(self._grips):
             self._release(side)
         for i, (q, qd) in zip(self._movable, native.joints):
@@ -596,9 +606,14 @@ class PyBulletBackend(SimBackend):
         self._step_count = native.step_count
         self._squeezing = set(native.squeezing)
         self._send_targets()
-        # Contact points of the restored poses for contacts()/held_object(); Bullet's contact caches
-        # (manifolds, friction anchors) are kept, not emptied: see the module docstring.
-        p.performCollisionDetection(physicsClientId=cid)
+
+    def _apply_squeeze(self) -> None:
+        """The squeeze torques for the next physics step (they last one step; see :meth:`step`)."""
+        squeeze = [i for side in self._squeezing for i in self._fingers[side][0]]
+        if squeeze:
+            p.setJointMotorControlArray(self.robot_uid, squeeze, p.TORQUE_CONTROL,
+                                        forces=[self._squeeze_sign * self.robot.gripper.max_force] * len(squeeze),
+                                        physicsClientId=self.client)
 
     # ---------------------------------------------------------------- sensing
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,

@@ -26,7 +26,7 @@ touches it. :class:`Sleepers` decides when a body sleeps and keeps that decision
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import pybullet as p
 
@@ -98,17 +98,21 @@ class Sleepers:
             self._dirty = True
             p.changeDynamics(uid, -1, activationState=_KEEP_AWAKE, physicsClientId=self.client)
 
-    def reset(self) -> None:
+    def reset(self, before_step: Callable[[], None] | None = None) -> bool:
         """Bring the hidden sleep state to the canonical one (all awake, timers zero) with one physics
-        step. The step moves things: the caller must set every joint and body state afterwards."""
+        step (``before_step`` is called just before it). The step moves things: the caller must set
+        every joint and body state afterwards. False when nothing was to do (no step taken)."""
         if not self._dirty:
-            return
+            return False
         cid = self.client
         for uid in self.uids:
             p.changeDynamics(uid, -1, activationState=_KEEP_AWAKE, physicsClientId=cid)
+        if before_step is not None:
+            before_step()
         p.stepSimulation(physicsClientId=cid)
         for uid in self.uids:
             p.changeDynamics(uid, -1, activationState=_ENABLE, physicsClientId=cid)
         self._rest = dict.fromkeys(self.uids, 0)
         self._awake = set()
         self._dirty = False
+        return True
