@@ -1,16 +1,33 @@
-"""What every command-line entry point shares: user errors as one paragraph, exit codes, logging."""
+"""What every command-line entry point shares: user errors as one paragraph, exit codes, logging,
+argument parsing whose mistakes are user errors, and interruptions that wait for a safe point."""
 
 from __future__ import annotations
 
+import argparse
 import logging
+import signal
 import sys
 import textwrap
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import NoReturn
 
 from momagen.errors import MomagenError
 
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130
+
+
+class UsageError(MomagenError):
+    """A command-line argument that argparse rejected (unknown flag, bad value, missing argument)."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse whose errors are :class:`UsageError` (one line and exit 2 through :func:`run`) rather
+    than the usage text followed by the error."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
 def run(main: Callable[[], int | None]) -> None:
@@ -25,3 +42,54 @@ def run(main: Callable[[], int | None]) -> None:
         print("interrupted", file=sys.stderr)
         sys.exit(EXIT_INTERRUPTED)
     sys.exit(code or 0)
+
+
+class Interrupts:
+    """SIGINT and SIGTERM as :class:`KeyboardInterrupt`, but never inside :meth:`deferred` blocks.
+
+    A signal that arrives while a block writes (a demo being appended, stats being replaced) is
+    remembered and raised when the outermost block ends, so the files are left at a safe point. It
+    is also never lost: Python drops an exception raised while it runs a finaliser or a weakref
+    callback (h5py closes objects in those), so a signal stays *pending* until the caller, having
+    caught the :class:`KeyboardInterrupt`, calls :meth:`acknowledge`; :meth:`check`, called between
+    units of work, raises a pending one again."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self.pending = False
+        self._depth = 0
+
+    def install(self) -> Interrupts:
+        for signum in self.SIGNALS:
+            signal.signal(signum, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.received, self.pending = signum, True
+        if self._depth == 0:
+            self._raise()
+
+    def _raise(self) -> NoReturn:
+        raise KeyboardInterrupt(signal.Signals(self.received or signal.SIGINT).name)
+
+    @contextmanager
+    def deferred(self) -> Iterator[None]:
+        """A block that a signal does not interrupt; it is raised at the end instead."""
+        self._depth += 1
+        try:
+            yield
+        finally:
+            self._depth -= 1
+        if self._depth == 0 and self.pending:
+            self._raise()
+
+    def check(self) -> None:
+        """Raise :class:`KeyboardInterrupt` if a signal came and was not acknowledged (it was swallowed)."""
+        if self.pending:
+            self._raise()
+
+    def acknowledge(self) -> None:
+        """The caller has stopped because of the signal: it is no longer raised again."""
+        self.pending = False

@@ -41,9 +41,17 @@ def read_yaml(path: str | Path, what: str) -> object:
     import yaml  # imported here so that the error types stay importable without PyYAML
 
     path = Path(path)
+    if path.is_dir():
+        raise SpecError(path, None, f"is a folder, expected a {what} file (YAML)")
     if not path.is_file():
         raise SpecError(path, None, f"{what} file does not exist")
     try:
-        return yaml.safe_load(path.read_text())
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise SpecError(path, None, f"is not a text file, expected a {what} file (YAML)") from None
+    except OSError as exc:
+        raise SpecError(path, None, f"cannot be read ({exc.strerror or exc})") from None
+    try:
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise SpecError(path, None, f"is not valid YAML ({exc})") from None
+        raise SpecError(path, None, f"is not valid YAML ({' '.join(str(exc).split())})") from None

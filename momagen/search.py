@@ -2,7 +2,7 @@
 
     python -m momagen.search --task put_dishes_away [--level D0|D1|D2] [--num-demos N]
         [--max-attempts M] [--seed S] [--method NAME] [--backend NAME] [--config FILE]
-        [--out DIR] [--rerun] [--keep-failed [--video]] [--attempt I] [--list-methods]
+        [--out DIR [--resume]] [--rerun] [--keep-failed [--video]] [--attempt I] [--list-methods]
         [--obs [rgb,depth,seg,pointcloud] [--obs-cameras CAM ...] [--obs-size PX] [--obs-every K]
          [--obs-points N] [--obs-voxel M]]
 
@@ -16,6 +16,15 @@ point cloud that ``python -m momagen.render_obs`` would add (the same keys and v
 :func:`momagen.obs.render_group`), rendered from its states right after it is written and flushed
 with them; an interruption while rendering removes that demo. Attempt ``i`` uses the generator
 ``default_rng([seed, i])`` for everything it samples, so ``--attempt i`` re-runs that one attempt alone.
+
+Every argument and the config are checked before ``DIR`` is created; ``DIR`` is locked while the
+run writes (a second run on it is refused). SIGINT and SIGTERM stop the run at the next safe point
+(a demo being appended is finished first) with exit code 130; the dataset then holds whole demos
+only, as after ``kill -9`` or a crash. ``--resume`` continues such a run in ``DIR`` with the same
+settings: attempts in its ``stats.json`` are kept, a demo whose attempt is not there is dropped,
+and the remaining attempts run as they would have, so the dataset and the stats' attempt log end
+exactly as an uninterrupted run's (a larger ``--num-demos`` or ``--max-attempts`` extends a run).
+With ``--rerun`` a resumed session records to the next free ``DIR/search.<k>.rrd``.
 """
 
 from __future__ import annotations
@@ -23,111 +32,39 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 import time
-from collections import Counter
-from contextlib import nullcontext
-from dataclasses import dataclass, field, replace
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 
-import numpy as np
+import h5py
 from tqdm import tqdm
 
-from momagen.cli import run
-from momagen.errors import MomagenError, UnknownNameError
-from momagen.io.demos import DatasetInfo, Demo, DemoWriter, StepRecorder, load_demo, read_attrs, scene_from_data, scene_to_dict
+from momagen.cli import ArgumentParser, Interrupts, run
+from momagen.errors import MomagenError, SpecError, UnknownNameError
+from momagen.executors.attempt import AttemptOutcome, AttemptRunner
+from momagen.io.demos import JSON_ATTRS, DatasetInfo, Demo, DemoWriter, demo_index, read_attrs, scene_to_dict
+from momagen.io.outdir import check_target, claim
 from momagen.io.replay import replay_demo
+from momagen.io.run_stats import RunStats, resume_point, write_stats
 from momagen.obs import CAMERAS, MODALITIES, VOXEL_M, RenderSettings, check_cameras, render_group
-from momagen.planning.kinematics import Kinematics
-from momagen.sim_backends import BackendConfig, SimBackend, available_backends, make_backend
-from momagen.tamp import source, visibility
-from momagen.tamp.config import GenerationConfig, load_config
+from momagen.sim_backends import BackendConfig, available_backends
+from momagen.tamp.config import load_config
 from momagen.tamp.constraints import CONSTRAINTS
-from momagen.tamp.generator import Attempt, AttemptResult
+from momagen.tamp.generator import AttemptResult
 from momagen.tamp.methods import METHODS, Method, get_method
-from momagen.tamp.search_log import SearchLog
-from momagen.tamp.tree import COMPONENTS, FAILURES
 from momagen.taskspec.levels import LEVELS
-from momagen.taskspec.predicates import make_checker
-from momagen.taskspec.randomize import sample_scene
 from momagen.taskspec.task import TaskSpec, load_task
+from momagen.validation import SEED_LIMIT, check_generation_config, count, index, non_negative_float
 
 log = logging.getLogger("momagen.search")
 
-
-@dataclass
-class RunStats:
-    task: str
-    level: str
-    method: str
-    backend: str
-    seed: int
-    grasp_mode: str  # "physical" or "assisted": how the backend held objects while generating
-    attempts: int = 0
-    successes: int = 0
-    failures: Counter = field(default_factory=Counter)
-    visibility_per_demo: list[float] = field(default_factory=list)
-    seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
-    started: float = field(default_factory=time.perf_counter)
-    attempt_log: list[dict] = field(default_factory=list)
-
-    def add(self, index: int, result: AttemptResult, extra_s: float, visibility_nav: float | None = None) -> None:
-        self.attempts += 1
-        if result.success:
-            self.successes += 1
-            self.visibility_per_demo.append(visibility_nav)
-        else:
-            self.failures[result.failure or "timeout"] += 1
-        seconds = dict.fromkeys(COMPONENTS, 0.0) | dict(result.seconds)
-        seconds["other"] += extra_s
-        for k, v in seconds.items():
-            self.seconds[k] += v
-        self.attempt_log.append({"attempt": index, "success": result.success, "failure": result.failure,
-                                 "phase": result.failure_phase, "reason": result.reason, "steps": result.steps,
-                                 "visibility_nav": visibility_nav, "tally": result.tally,
-                                 "seconds": {k: round(v, 3) for k, v in seconds.items()}})
-
-    def to_dict(self) -> dict:
-        total = time.perf_counter() - self.started
-        vis = self.visibility_per_demo
-        return {"task": self.task, "level": self.level, "method": self.method, "backend": self.backend,
-                "grasp_mode": self.grasp_mode, "seed": self.seed, "attempts": self.attempts, "successes": self.successes,
-                "success_rate": self.successes / self.attempts if self.attempts else 0.0,
-                "visibility_nav": {"mean": float(np.mean(vis)) if vis else None, "per_demo": vis},
-                "failures": {k: self.failures.get(k, 0) for k in FAILURES},
-                "time": {"total_s": round(total, 2),
-                         "per_success_s": round(total / self.successes, 2) if self.successes else None,
-                         "by_component": {k: round(v, 3) for k, v in self.seconds.items()}},
-                "attempt_log": self.attempt_log}
-
-
-def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: AttemptResult,
-                       config: GenerationConfig) -> tuple[Demo | None, float, str]:
-    """Re-run ``demo``'s actions open loop from its initial scene (no saves), record that run, and
-    measure the paper's navigation visibility on it: the fraction of navigation frames (every
-    ``nav_visibility_every``-th is rendered, at the eyes camera's resolution) whose eyes segmentation
-    shows the target."""
-    backend.load_scene(scene_from_data(demo.scene))
-    checker = make_checker(task)
-    checker.reset(backend)
-    recorder = StepRecorder(backend, task.robot)
-    nav_frames = {}
-    for start, end, target in result.nav_steps:
-        for t in range(start, end, max(1, config.nav_visibility_every)):
-            if target:
-                nav_frames[t] = target
-    seen = []
-    for t, action in enumerate(demo.actions):
-        if t in nav_frames:
-            image = backend.render(task.robot.head_camera)
-            seen.append(visibility.segmentation_visible(image, backend.object_id(nav_frames[t])))
-        recorder.record(action)
-        checker.update(backend)
-    if not checker.success():
-        return None, float("nan"), checker.reason()
-    return recorder.finish(annotation=demo.annotation, success=True), float(np.mean(seen)) if seen else 1.0, ""
+# Attributes of a dataset that a resumed run must share with the command resuming it.
+RESUME_KEYS = ("format", "task", "robot", "backend", "backend_config", "control_hz", "level", "method", "seed",
+               "config", "scene")
 
 
 def keep_failed(writer: DemoWriter, task: TaskSpec, index: int, result: AttemptResult, video_dir: Path | None,
@@ -147,37 +84,14 @@ OBS_FLAGS = {"modalities": "--obs", "cameras": "--obs-cameras", "size": "--obs-s
              "points": "--obs-points", "voxel_m": "--obs-voxel"}
 
 
-def render_kept(writer: DemoWriter, name: str, demo: Demo, task: TaskSpec, settings: RenderSettings) -> None:
-    """Render the observations of demo ``name``, just appended by ``writer``, into its group and flush.
+def obs_filler(writer: DemoWriter, demo: Demo, task: TaskSpec, settings: RenderSettings):
+    """What :meth:`DemoWriter.append` calls to render ``demo``'s observations into its group before
+    the demo is put in place (an interruption while rendering leaves no demo behind)."""
+    def fill(group: h5py.Group, name: str) -> None:
+        render_group(group, replace(demo, attrs=read_attrs(writer.file["data"].attrs), name=name, path=writer.path),
+                     task, settings)
 
-    If that fails or is interrupted, the demo is removed again (and flushed), so that the file never
-    holds a demo whose observations are incomplete; the error is re-raised."""
-    data = writer.file["data"]
-    try:
-        render_group(data[name], replace(demo, attrs=read_attrs(data.attrs), name=name, path=writer.path), task,
-                     settings)
-    except BaseException:
-        data.attrs["total"] = int(data.attrs["total"]) - demo.num_steps
-        del data[name]
-        writer.file.flush()
-        raise
-    writer.file.flush()
-
-
-def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]]) -> dict:
-    phases = []
-    for phase, mark in zip(task.phases, marks):
-        entry: dict = {"type": phase.type}
-        for side, a in phase.arms.items():
-            if a is None or side not in mark:
-                entry[side] = None
-                continue
-            _, mp_end, end = mark[side]
-            entry[side] = {"object_ref": a.object_ref, "attached_obj": a.attached_obj, "mp_end_step": int(mp_end),
-                           "subtask_term_step": int(end), "retract_type": a.retract_type,
-                           "symmetric_object": a.symmetric_object}
-        phases.append(entry)
-    return {"phases": phases}
+    return fill
 
 
 def list_methods() -> str:
@@ -189,23 +103,25 @@ def list_methods() -> str:
                      for r in [dict(zip(widths, widths)), *rows])
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(prog="python -m momagen.search", description=__doc__.split("\n")[0])
+def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, ArgumentParser]:
+    parser = ArgumentParser(prog="python -m momagen.search", description=__doc__.split("\n")[0])
     parser.add_argument("--task")
     parser.add_argument("--level", default="D0")
-    parser.add_argument("--num-demos", type=int, default=10)
-    parser.add_argument("--max-attempts", type=int, default=None, help="default: 3 x num-demos")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--num-demos", type=count, default=10)
+    parser.add_argument("--max-attempts", type=count, default=None, help="default: 3 x num-demos")
+    parser.add_argument("--seed", type=index, default=0, help=f"in [0, {SEED_LIMIT})")
     parser.add_argument("--method", default="momagen")
     parser.add_argument("--backend", default="pybullet")
     parser.add_argument("--config", type=Path, default=None, help="YAML of GenerationConfig settings")
     parser.add_argument("--out", type=Path, default=None, help="default outputs/<task>/<level>/<time>")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the interrupted run in --out (same settings) instead of refusing the folder")
     parser.add_argument("--rerun", action="store_true", help="write DIR/search.rrd with every search node")
     parser.add_argument("--keep-failed", action="store_true",
                         help="write each failed attempt's longest execution to DIR/failed.hdf5")
     parser.add_argument("--video", action="store_true", help="with --keep-failed: an mp4 per failed attempt in DIR/failed/")
-    parser.add_argument("--attempt", type=int, default=None, help="re-run only attempt I of this seed")
-    parser.add_argument("--first-attempt", type=int, default=0,
+    parser.add_argument("--attempt", type=index, default=None, help="re-run only attempt I of this seed")
+    parser.add_argument("--first-attempt", type=index, default=0,
                         help="index of the first attempt (to split one seed's attempts across processes)")
     parser.add_argument("--list-methods", action="store_true", help="print each method's constraints and exit")
     obs = parser.add_argument_group(
@@ -216,12 +132,44 @@ def main() -> int:
                           "e.g. --obs rgb,depth,seg,pointcloud")
     obs.add_argument("--obs-cameras", nargs="+", default=list(CAMERAS), metavar="CAM",
                      help="robot cameras (default: all three)")
-    obs.add_argument("--obs-size", type=int, default=128, metavar="PX", help="image width and height (default 128)")
-    obs.add_argument("--obs-every", type=int, default=1, metavar="K", help="render every K-th step (default 1: all)")
-    obs.add_argument("--obs-points", type=int, default=4096, metavar="N", help="points per point cloud (default 4096)")
-    obs.add_argument("--obs-voxel", type=float, default=VOXEL_M, metavar="M",
+    obs.add_argument("--obs-size", type=count, default=128, metavar="PX", help="image width and height (default 128)")
+    obs.add_argument("--obs-every", type=count, default=1, metavar="K", help="render every K-th step (default 1: all)")
+    obs.add_argument("--obs-points", type=count, default=4096, metavar="N", help="points per point cloud (default 4096)")
+    obs.add_argument("--obs-voxel", type=non_negative_float, default=VOXEL_M, metavar="M",
                      help=f"point-cloud voxel (m) before farthest-point sampling (default {VOXEL_M}; 0: none)")
-    args = parser.parse_args()
+    return parser.parse_args(argv), parser
+
+
+@contextmanager
+def writing(path: Path) -> Iterator[None]:
+    """An OSError while writing ``path`` (full disk, read-only or removed folder) as a user error."""
+    try:
+        yield
+    except OSError as exc:
+        raise MomagenError(f"writing {path} failed ({exc.strerror or exc}); the demos written before are kept: "
+                           f"fix the cause and continue with --resume") from None
+
+
+def check_same_run(path: Path, info: DatasetInfo) -> None:
+    """A dataset being resumed must have been made with the settings of the resuming command."""
+    with h5py.File(path, "r") as f:
+        found = read_attrs(f.attrs, path)
+    wanted = {k: json.loads(v) if k in JSON_ATTRS else v for k, v in info.attrs().items()}
+    for key in RESUME_KEYS:
+        if found.get(key) != wanted.get(key):
+            raise MomagenError(f"cannot resume {path}: it was generated with another {key} ({found.get(key)!r:.80}, "
+                               f"the command gives {wanted.get(key)!r:.80}); resume with the run's own settings")
+
+
+def next_recording(out: Path) -> Path:
+    path, k = out / "search.rrd", 2
+    while path.exists():
+        path, k = out / f"search.{k}.rrd", k + 1
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, parser = parse_args(argv)
     if args.list_methods:
         print(list_methods())
         return 0
@@ -233,6 +181,8 @@ def main() -> int:
                    and getattr(args, flag[2:].replace("-", "_")) != parser.get_default(flag[2:].replace("-", "_"))]
     if args.obs is None and obs_options:
         parser.error(f"{obs_options[0]} needs --obs (it says how the kept demos' observations are rendered)")
+    if args.resume and args.out is None:
+        parser.error("--resume needs --out (the folder of the run to continue)")
     task = load_task(args.task)
     obs_settings = None
     if args.obs is not None:
@@ -245,93 +195,120 @@ def main() -> int:
     if args.backend not in available_backends():
         raise UnknownNameError("backend", args.backend, available_backends())
     method: Method = get_method(args.method)
-    config = load_config(args.config)
-    out = args.out or Path("outputs") / task.name / args.level / datetime.now().strftime("%Y%m%d-%H%M%S")
-    if out.exists() and any(out.iterdir()):
-        raise MomagenError(f"output folder {out} already exists and is not empty; choose another --out or remove it")
-    out.mkdir(parents=True, exist_ok=True)
+    config = check_generation_config(load_config(args.config), args.config)
+    try:
+        backend_config = task.backend_config(**config.backend_overrides())
+    except SpecError as exc:
+        source = f"{task.path} (sim:)" + (f" and {args.config}" if args.config else "")
+        raise SpecError(source, exc.field, exc.message) from None
     if not task.source_demo.is_file():
         raise MomagenError(f"task {task.name} has no source demo at {task.source_demo}; record one first")
-    source_demo = load_demo(task.source_demo)
-    phases = source.segment_source(source_demo, task)
-    backend_config = task.backend_config(**config.backend_overrides())
     max_attempts = args.max_attempts or 3 * args.num_demos
-    indices = [args.attempt] if args.attempt is not None else range(args.first_attempt,
-                                                                     args.first_attempt + max_attempts)
-
-    recorder = None
-    if args.rerun:
-        from momagen.io.rerun_log import Recorder
-
-        recorder = Recorder(out / "search.rrd", app_id=f"momagen_{task.name}")
-    stats = RunStats(task.name, args.level, method.name, args.backend, args.seed, backend_config.grasp_mode)
+    if args.first_attempt + max_attempts > SEED_LIMIT:
+        parser.error(f"--first-attempt + --max-attempts must be at most {SEED_LIMIT} (attempt indices are 32-bit)")
+    out = args.out or Path("outputs") / task.name / args.level / datetime.now().strftime("%Y%m%d-%H%M%S")
+    check_target(out)
     info = DatasetInfo(task=task.name, robot=task.robot.name, backend=args.backend,
                        backend_config=backend_config.to_dict(), control_hz=backend_config.control_hz,
                        task_path=str(task.path), level=args.level, method=method.name, seed=args.seed,
                        source_demo=str(task.source_demo), config=config.to_dict(), scene=scene_to_dict(task.scene))
-
-    def on_term(signum, frame):  # SIGTERM: finish the files like Ctrl-C
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, on_term)
-    kin = Kinematics(task.robot)
+    interrupts = Interrupts().install()
+    stats = RunStats(task.name, args.level, method.name, args.backend, args.seed, backend_config.grasp_mode)
+    first = args.attempt if args.attempt is not None else args.first_attempt
     interrupted = False
-    with make_backend(args.backend, task.robot, backend_config) as backend, \
-            DemoWriter(out / "dataset.hdf5", info) as writer, \
-            (DemoWriter(out / "failed.hdf5", info) if args.keep_failed else nullcontext()) as failed_writer:
+    with ExitStack() as stack:
+        stack.enter_context(claim(out, "momagen.search", resume=args.resume))
+        dataset, failed = out / "dataset.hdf5", out / "failed.hdf5"
+        resuming = args.resume and dataset.is_file()
+        with writing(dataset):
+            if resuming:
+                check_same_run(dataset, info)
+            writer = stack.enter_context(DemoWriter(dataset, info, mode="a" if resuming else "w"))
+            point = resume_point(out / "stats.json", writer.num_demos, first, args.seed) if resuming else None
+            if point is not None:
+                writer.truncate(point.demos)
+                stats.replay_log(point.entries)
+                stats.earlier_s = point.earlier_s
+        failed_writer = None
+        if args.keep_failed:
+            with writing(failed):
+                failed_writer = stack.enter_context(DemoWriter(failed, info, mode="a" if resuming and failed.is_file()
+                                                               else "w"))
+                if point is not None:
+                    failed_writer.truncate(_failed_kept(failed_writer, point.next_attempt(first)))
+        start = point.next_attempt(first) if point is not None else first
+        end = first + (1 if args.attempt is not None else max_attempts)
+        if point is not None:
+            log.info("resuming %s: %d attempts done (%d demos), continuing at attempt %d", out, stats.attempts,
+                     stats.successes, start)
+        recorder = None
+        if args.rerun:
+            from momagen.io.rerun_log import Recorder
+
+            recorder = Recorder(next_recording(out), app_id=f"momagen_{task.name}")
+            stack.callback(recorder.close)
         if obs_settings is not None:
-            writer.file["data"].attrs["render_obs"] = obs_settings.record(task.pointcloud_crop)
-            writer.file.flush()
-        bar = tqdm(total=args.num_demos, unit="demo", dynamic_ncols=True, file=sys.stderr)
+            with writing(dataset):
+                writer.file["data"].attrs["render_obs"] = obs_settings.record(task.pointcloud_crop)
+                writer.file.flush()
+        runner = AttemptRunner(task, args.level, method.name, args.backend, args.seed, config, args.keep_failed,
+                               recorder)
+        stack.callback(runner.close)
+        bar = tqdm(total=args.num_demos, initial=min(stats.successes, args.num_demos), unit="demo", dynamic_ncols=True,
+                   file=sys.stderr)
+        stack.callback(bar.close)
         try:
-            for i in indices:
+            for i in range(start, end):
                 if stats.successes >= args.num_demos:
                     break
-                t0 = time.perf_counter()
-                rng = np.random.default_rng([args.seed, i])
-                sample = sample_scene(task, args.level, rng, backend=backend)
-                search_log = SearchLog(recorder, f"attempts/{i:04d}", i, kin, sample.scene) if recorder is not None else None
-                attempt = Attempt(task, source_demo, phases, sample.scene, backend, kin, method, config, rng, search_log,
-                                  keep_failed=args.keep_failed)
-                t_setup = time.perf_counter() - t0
-                result = attempt.run()
-                t1 = time.perf_counter()
-                if result.success and result.demo is not None:
-                    result.demo.annotation = annotation_for(task, result.marks)
-                    demo, vis, why = (replay_and_measure(backend, task, result.demo, result, config)
-                                      if config.replay_check else (result.demo, float("nan"), ""))
-                    if demo is None:
-                        result = AttemptResult(False, "execution", f"the demo did not replay to success open loop: {why}",
-                                               None, result.steps, result.seconds, failure_phase=len(phases),
-                                               tally=result.tally, failed_run=result.demo)
-                    else:
-                        name = writer.append(demo)
-                        if obs_settings is not None:
-                            render_kept(writer, name, demo, task, obs_settings)
-                if failed_writer is not None and not result.success and result.failed_run is not None:
-                    keep_failed(failed_writer, task, i, result, out / "failed" if args.video else None, args.backend,
-                                backend_config)
-                if search_log is not None:
-                    search_log.finish(attempt.tree, result.success, result.failure, result.failure_phase, result.reason,
-                                      result.tally)
-                stats.add(i, result, t_setup + time.perf_counter() - t1, vis if result.success else None)
-                if result.success:
+                interrupts.check()
+                outcome = runner.run(i)
+                with interrupts.deferred():
+                    record(outcome, stats, writer, failed_writer, task, obs_settings, out, args, backend_config)
+                if outcome.result.success:
                     bar.update(1)
                 bar.set_postfix(attempts=stats.attempts, rate=f"{stats.successes / stats.attempts:.2f}")
-                (out / "stats.json").write_text(json.dumps(stats.to_dict(), indent=2))
+            interrupts.check()
         except KeyboardInterrupt:
+            interrupts.acknowledge()
             interrupted = True
         finally:
-            bar.close()
-            (out / "stats.json").write_text(json.dumps(stats.to_dict(), indent=2))
-            if recorder is not None:
-                recorder.close()
+            with writing(out / "stats.json"):
+                write_stats(out / "stats.json", stats)
     print(f"{stats.successes}/{stats.attempts} successful demos -> {out / 'dataset.hdf5'}")
-    print(f"stats: {out / 'stats.json'}" + (f", recording: {out / 'search.rrd'} (rerun {out / 'search.rrd'})"
-                                             if args.rerun else ""))
+    print(f"stats: {out / 'stats.json'}" + (f", recording: {recorder.path} (rerun {recorder.path})"
+                                             if recorder is not None else ""))
     if args.keep_failed:
         print(f"failed attempts: {out / 'failed.hdf5'}" + (f", videos in {out / 'failed'}" if args.video else ""))
+    if interrupted:
+        print(f"interrupted: continue with the same command and --resume --out {out}", file=sys.stderr)
     return 130 if interrupted else 0
+
+
+def record(outcome: AttemptOutcome, stats: RunStats, writer: DemoWriter, failed_writer: DemoWriter | None,
+           task: TaskSpec, obs_settings: RenderSettings | None, out: Path, args: argparse.Namespace,
+           backend_config: BackendConfig) -> None:
+    """Write what attempt ``outcome.index`` produced: its demo, its failed execution, then the stats
+    that mark it finished (in that order, see :mod:`momagen.io.run_stats`)."""
+    t0 = time.perf_counter()
+    result, i = outcome.result, outcome.index
+    if result.success and result.demo is not None:
+        demo = result.demo
+        with writing(writer.path):
+            writer.append(demo, fill=obs_filler(writer, demo, task, obs_settings) if obs_settings is not None else None)
+    if failed_writer is not None and not result.success and result.failed_run is not None:
+        with writing(failed_writer.path):
+            keep_failed(failed_writer, task, i, result, out / "failed" if args.video else None, args.backend,
+                        backend_config)
+    stats.add(i, result, outcome.extra_s + time.perf_counter() - t0, outcome.visibility_nav if result.success else None)
+    with writing(out / "stats.json"):
+        write_stats(out / "stats.json", stats)
+
+
+def _failed_kept(writer: DemoWriter, next_attempt: int) -> int:
+    """How many of ``failed.hdf5``'s demos belong to attempts before ``next_attempt`` (they come in order)."""
+    data = writer.file["data"]
+    return sum(1 for k in data if demo_index(k) is not None and int(data[k].attrs.get("attempt", -1)) < next_attempt)
 
 
 if __name__ == "__main__":

@@ -38,15 +38,21 @@ end step (0 for the first).
 Files use the HDF5 1.8 format (``libver=("v108", "v108")``) rather than ``latest``: a ``latest`` file
 whose writer is killed keeps its "open for write" flag and cannot be opened again without
 ``h5clear``, while a 1.8 file keeps every demo that was flushed. :class:`DemoWriter` writes each demo
-completely and flushes before the next starts, so an interrupted generation run loses only the demo
-in progress.
+under a staging name outside ``data/`` (``/.partial_demo_<i>``), moves it to ``data/demo_<i>`` only
+once it is complete and flushes, so a writer killed at any moment (even ``kill -9`` mid-append)
+leaves whole demos under ``data/`` and at most one staging group, which readers never see and the
+next writer of the file removes. Every array carries HDF5's fletcher32 checksum: a corrupted array
+is reported by :func:`load_demo` (a :class:`~momagen.errors.SpecError` naming the file and key)
+instead of being read as data. The checksum covers the array's bytes; for the string arrays
+(``held_objects``) that is the references to the strings, not the strings themselves.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Sequence
+import zlib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -325,19 +331,39 @@ class DatasetInfo:
                 "env_args": json.dumps(_jsonable(self.env_args()))}
 
 
+def put(g: h5py.Group, name: str, data: Any) -> h5py.Dataset:
+    """``g[name] = data`` with a fletcher32 checksum (every numeric array of a demo file is written so)."""
+    return g.create_dataset(name, data=data, fletcher32=True)
+
+
+def _strings_crc(values: np.ndarray) -> int:
+    return zlib.crc32(json.dumps([_attr_value(v) for v in np.asarray(values).ravel()]).encode())
+
+
+def put_strings(g: h5py.Group, name: str, values: np.ndarray) -> h5py.Dataset:
+    """A variable-length string array, which HDF5 filters cannot checksum: its CRC-32 (of the values
+    as a JSON list) goes to the dataset's ``crc32`` attribute instead, checked by :func:`read_array`."""
+    ds = g.create_dataset(name, data=values, dtype=h5py.string_dtype())
+    ds.attrs["crc32"] = _strings_crc(values)
+    return ds
+
+
 def _write_frames(g: h5py.Group, frames: Frames) -> None:
-    g.create_dataset("states", data=frames.states())
+    put(g, "states", frames.states())
     obs = g.create_group("obs")
-    obs["joint_pos"], obs["joint_vel"], obs["base_pose"] = frames.q, frames.qd, frames.base_pose
-    obs["left_eef_pose"], obs["right_eef_pose"] = frames.eef_pose[:, 0], frames.eef_pose[:, 1]
-    obs["gripper_width"], obs["proprio"] = frames.gripper_width, frames.proprio
+    for key, value in (("joint_pos", frames.q), ("joint_vel", frames.qd), ("base_pose", frames.base_pose),
+                       ("left_eef_pose", frames.eef_pose[:, 0]), ("right_eef_pose", frames.eef_pose[:, 1]),
+                       ("gripper_width", frames.gripper_width), ("proprio", frames.proprio)):
+        put(obs, key, value)
     info = g.create_group("datagen_info")
-    info["eef_pose"], info["base_pose"], info["gripper_width"] = frames.eef_pose, frames.base_pose, frames.gripper_width
+    for key, value in (("eef_pose", frames.eef_pose), ("base_pose", frames.base_pose),
+                       ("gripper_width", frames.gripper_width)):
+        put(info, key, value)
     held = np.array([[h or NOTHING for h in row] for row in frames.held], dtype=object).reshape(len(frames), len(SIDES))
-    info.create_dataset("held_objects", data=held, dtype=h5py.string_dtype())
+    put_strings(info, "held_objects", held)
     poses = info.create_group("object_poses")
     for name, p in frames.object_poses.items():
-        poses[name] = p
+        put(poses, name, p)
 
 
 def write_demo(group: h5py.Group, demo: Demo) -> None:
@@ -352,20 +378,31 @@ def write_demo(group: h5py.Group, demo: Demo) -> None:
     group.attrs["joint_names"] = json.dumps(list(demo.joint_names))
     group.attrs["state_layout"] = json.dumps(state_layout(len(demo.joint_names), demo.object_names))
     group.attrs["success"] = -1 if demo.success is None else int(demo.success)
-    group.create_dataset("actions", data=np.asarray(demo.actions, float))
+    put(group, "actions", np.asarray(demo.actions, float))
     dones = np.zeros(T)
     dones[-1] = 1.0
-    group["dones"], group["rewards"] = dones, dones * float(bool(demo.success))
+    put(group, "dones", dones)
+    put(group, "rewards", dones * float(bool(demo.success)))
     _write_frames(group, demo.obs)
     _write_frames(group.create_group("final"), demo.final)
     if demo.annotation is not None:
-        group["datagen_info"].create_dataset("subtask_boundaries", data=subtask_boundaries(demo.annotation))
+        put(group["datagen_info"], "subtask_boundaries", subtask_boundaries(demo.annotation))
+
+
+STAGING_PREFIX = ".partial_"  # a demo being written: /.partial_demo_<i>, outside data/
+
+
+def demo_index(name: str) -> int | None:
+    """``i`` of a group name ``demo_<i>``, else None."""
+    return int(name[5:]) if name.startswith("demo_") and name[5:].isdigit() else None
 
 
 class DemoWriter:
-    """Appends demos to ``path`` as ``data/demo_<i>``, each written completely and flushed.
+    """Appends demos to ``path`` as ``data/demo_<i>``, each written completely, then moved into
+    ``data/`` and flushed (see the module docstring: a kill at any moment leaves whole demos only).
 
-    ``mode`` "w" replaces the file, "a" continues numbering after its demos."""
+    ``mode`` "w" replaces the file, "a" continues numbering after its demos (and removes a demo
+    left half-written by a killed writer)."""
 
     def __init__(self, path: str | Path, info: DatasetInfo, mode: str = "w") -> None:
         if mode not in ("w", "a"):
@@ -373,24 +410,59 @@ class DemoWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.file = h5py.File(self.path, mode, libver=LIBVER)
+        for name in [k for k in self.file if k.startswith(STAGING_PREFIX)]:
+            log.info("%s: removing %s, a demo a killed writer left half-written", self.path, name)
+            del self.file[name]
         data = self.file.require_group("data")
         for key, value in info.attrs().items():
             self.file.attrs[key] = value
             data.attrs[key] = value
-        self._next = 1 + max((int(k.split("_")[1]) for k in data if k.startswith("demo_")), default=-1)
-        data.attrs["total"] = int(sum(data[k].attrs["num_samples"] for k in data if k.startswith("demo_")))
+        self._recount()
+
+    def _recount(self) -> None:
+        data = self.file["data"]
+        self._next = 1 + max((i for k in data if (i := demo_index(k)) is not None), default=-1)
+        data.attrs["total"] = int(sum(data[k].attrs["num_samples"] for k in data if demo_index(k) is not None))
         self.file.flush()
 
-    def append(self, demo: Demo, attrs: dict[str, Any] | None = None) -> str:
-        """Write one demo (with extra group ``attrs``, e.g. why a kept failed attempt failed) and flush;
-        returns its group name."""
-        name = f"demo_{self._next}"
+    @property
+    def num_demos(self) -> int:
+        """Demos in the file (they are numbered 0 .. num_demos - 1)."""
+        return self._next
+
+    def truncate(self, num_demos: int) -> None:
+        """Remove every demo from ``demo_<num_demos>`` on (a resumed run drops the demos of attempts it
+        did not record as finished, and makes them again)."""
         data = self.file["data"]
-        write_demo(data.create_group(name), demo)
-        for key, value in (attrs or {}).items():
-            data[name].attrs[key] = value
-        data.attrs["total"] = int(data.attrs["total"]) + demo.num_steps
-        self.file.flush()
+        for name in [k for k in data if (i := demo_index(k)) is not None and i >= num_demos]:
+            del data[name]
+        self._recount()
+
+    def append(self, demo: Demo, attrs: dict[str, Any] | None = None,
+               fill: Callable[[h5py.Group, str], None] | None = None) -> str:
+        """Write one demo (with extra group ``attrs``, e.g. why a kept failed attempt failed), let
+        ``fill(group, name)`` add to its group (rendered observations), then put it in place as
+        ``data/demo_<i>`` and flush; returns that name. If anything fails or is interrupted before
+        that, the demo is removed again and the error re-raised."""
+        name = f"demo_{self._next}"
+        staging = f"{STAGING_PREFIX}{name}"
+        data = self.file["data"]
+        try:
+            group = self.file.create_group(staging)
+            write_demo(group, demo)
+            for key, value in (attrs or {}).items():
+                group.attrs[key] = value
+            if fill is not None:
+                fill(group, name)
+            self.file.flush()  # the arrays first: the move below is then the only change left
+            self.file.move(staging, f"data/{name}")
+            data.attrs["total"] = int(data.attrs["total"]) + demo.num_steps
+            self.file.flush()
+        except BaseException:
+            if self.file.id.valid and staging in self.file:
+                del self.file[staging]
+                self.file.flush()
+            raise
         self._next += 1
         return name
 
@@ -408,6 +480,8 @@ class DemoWriter:
 # ------------------------------------------------------------------ reading
 
 def _open(path: Path) -> h5py.File:
+    if path.is_dir():
+        raise SpecError(path, None, "is a folder, expected a demo file (HDF5)")
     if not path.is_file():
         raise SpecError(path, None, "demo file does not exist")
     try:
@@ -438,23 +512,45 @@ def _attr_value(v: Any) -> Any:
     return v
 
 
-def read_attrs(attrs: h5py.AttributeManager) -> dict[str, Any]:
-    """HDF5 attributes as Python values; JSON strings are decoded."""
+JSON_ATTRS = ("backend_config", "config", "scene", "env_args", "annotation", "object_names", "joint_names",
+              "state_layout")
+
+
+def read_attrs(attrs: h5py.AttributeManager, file: str | Path | None = None) -> dict[str, Any]:
+    """HDF5 attributes as Python values; JSON strings are decoded (one that is not JSON is a
+    :class:`SpecError` naming ``file`` and the attribute)."""
     out = {}
     for k, v in attrs.items():
         v = _attr_value(v)
-        if k in ("backend_config", "config", "scene", "env_args", "annotation", "object_names", "joint_names",
-                 "state_layout") and isinstance(v, str):
-            v = json.loads(v)
+        if k in JSON_ATTRS and isinstance(v, str):
+            try:
+                v = json.loads(v)
+            except ValueError as exc:
+                owner = h5py.h5i.get_name(attrs._id).decode().lstrip("/")
+                raise SpecError(file or h5py.h5f.get_name(attrs._id).decode(), f"{owner}.attrs.{k}".lstrip("."),
+                                f"is not JSON ({exc})") from None
         out[k] = v
     return out
 
 
-def _read_frames(g: h5py.Group, object_names: Sequence[str], where: str) -> Frames:
+def read_array(ds: h5py.Dataset, path: str | Path) -> np.ndarray:
+    """All of ``ds``; an array whose checksum does not match (or that HDF5 cannot read) is a
+    :class:`SpecError` naming the file and key."""
+    try:
+        values = np.asarray(ds[()])
+    except OSError as exc:
+        raise SpecError(path, ds.name.lstrip("/"), f"cannot be read, the file is corrupt: its checksum does not "
+                                                    f"match or its storage is damaged ({exc})") from None
+    if "crc32" in ds.attrs and _strings_crc(values) != int(ds.attrs["crc32"]):
+        raise SpecError(path, ds.name.lstrip("/"), "is corrupt: its values do not match their CRC-32 (attribute crc32)")
+    return values
+
+
+def _read_frames(g: h5py.Group, object_names: Sequence[str], where: str, path: Path) -> Frames:
     def get(key: str) -> np.ndarray:
         if key not in g:
             raise KeyError(f"{where}/{key}")
-        return np.asarray(g[key][()])
+        return read_array(g[key], path)
 
     held_raw = get("datagen_info/held_objects")
     held = [tuple((_attr_value(h) or None) for h in row) for row in held_raw]
@@ -475,17 +571,22 @@ def load_demo(path: str | Path, index: int = 0) -> Demo:
         g = f["data"][name]
         where = f"data/{name}"
         try:
-            attrs = read_attrs(g.attrs)
+            attrs = read_attrs(g.attrs, path)
             object_names = attrs["object_names"]
-            obs = _read_frames(g, object_names, where)
+            obs = _read_frames(g, object_names, where, path)
             if "final" not in g:
                 raise KeyError(f"{where}/final")
-            final = _read_frames(g["final"], object_names, f"{where}/final")
-            actions = np.asarray(g["actions"][()], float)
+            final = _read_frames(g["final"], object_names, f"{where}/final", path)
+            if "actions" not in g:
+                raise KeyError(f"{where}/actions")
+            actions = np.asarray(read_array(g["actions"], path), float)
+            for key in ("dones", "rewards", "states", "datagen_info/subtask_boundaries"):
+                if key in g:
+                    read_array(g[key], path)  # checked, so that a corrupt demo is never taken for a good one
             demo = Demo(actions=actions, obs=obs, final=final, scene=attrs["scene"],
                         joint_names=tuple(attrs["joint_names"]), annotation=attrs.get("annotation"),
                         success=None if attrs.get("success", -1) < 0 else bool(attrs["success"]),
-                        attrs=read_attrs(f["data"].attrs), name=name, path=path)
+                        attrs=read_attrs(f["data"].attrs, path), name=name, path=path)
         except KeyError as exc:
             missing = str(exc.args[0]) if exc.args else "?"
             raise SpecError(path, missing if missing.startswith("data/") else f"{where}.attrs.{missing}",

@@ -1,0 +1,166 @@
+"""One attempt of a generation run, the unit of work every executor runs.
+
+Attempt ``i`` of a run with seed ``s`` uses the generator ``default_rng([s, i])`` for everything it
+samples, in a backend whose scene it loads itself, so its outcome depends on ``(s, i)`` and the
+run's settings only: not on the process, the machine or the attempts run before it there. An
+executor may therefore run attempts anywhere and in any order; the writer in
+:mod:`momagen.search` takes their outcomes in attempt order, which makes the dataset the same
+whatever the executor and the number of workers.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from momagen.io.demos import Demo, StepRecorder, load_demo, scene_from_data
+from momagen.planning.kinematics import Kinematics
+from momagen.sim_backends import SimBackend, make_backend
+from momagen.tamp import source, visibility
+from momagen.tamp.config import GenerationConfig
+from momagen.tamp.generator import Attempt, AttemptResult
+from momagen.tamp.methods import get_method
+from momagen.tamp.search_log import SearchLog
+from momagen.taskspec.predicates import make_checker
+from momagen.taskspec.randomize import sample_scene
+from momagen.taskspec.task import TaskSpec, load_task
+
+WORKER_LOST = "worker_lost"
+"""Failure class of an attempt whose worker died (was killed, crashed) twice while running it."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What a worker needs to run any attempt of a run (plain data: it is sent to other processes)."""
+
+    task_path: str
+    level: str
+    method: str
+    backend: str
+    seed: int
+    config: dict[str, Any]
+    keep_failed: bool = False
+
+    @classmethod
+    def of(cls, task: TaskSpec, level: str, method: str, backend: str, seed: int, config: GenerationConfig,
+           keep_failed: bool) -> RunSpec:
+        return cls(str(task.path), level, method, backend, seed, asdict(config), keep_failed)
+
+
+@dataclass
+class AttemptOutcome:
+    """What attempt ``index`` produced: ``result`` (its demo, when successful, is the replayed one to
+    keep), the navigation visibility of that demo and the seconds spent outside the search."""
+
+    index: int
+    result: AttemptResult
+    visibility_nav: float | None
+    extra_s: float
+
+
+def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]]) -> dict:
+    phases = []
+    for phase, mark in zip(task.phases, marks):
+        entry: dict = {"type": phase.type}
+        for side, a in phase.arms.items():
+            if a is None or side not in mark:
+                entry[side] = None
+                continue
+            _, mp_end, end = mark[side]
+            entry[side] = {"object_ref": a.object_ref, "attached_obj": a.attached_obj, "mp_end_step": int(mp_end),
+                           "subtask_term_step": int(end), "retract_type": a.retract_type,
+                           "symmetric_object": a.symmetric_object}
+        phases.append(entry)
+    return {"phases": phases}
+
+
+def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: AttemptResult,
+                       config: GenerationConfig) -> tuple[Demo | None, float, str]:
+    """Re-run ``demo``'s actions open loop from its initial scene (no saves), record that run, and
+    measure the paper's navigation visibility on it: the fraction of navigation frames (every
+    ``nav_visibility_every``-th is rendered, at the eyes camera's resolution) whose eyes segmentation
+    shows the target."""
+    backend.load_scene(scene_from_data(demo.scene))
+    checker = make_checker(task)
+    checker.reset(backend)
+    recorder = StepRecorder(backend, task.robot)
+    nav_frames = {}
+    for start, end, target in result.nav_steps:
+        for t in range(start, end, config.nav_visibility_every):
+            if target:
+                nav_frames[t] = target
+    seen = []
+    for t, action in enumerate(demo.actions):
+        if t in nav_frames:
+            image = backend.render(task.robot.head_camera)
+            seen.append(visibility.segmentation_visible(image, backend.object_id(nav_frames[t])))
+        recorder.record(action)
+        checker.update(backend)
+    if not checker.success():
+        return None, float("nan"), checker.reason()
+    return recorder.finish(annotation=demo.annotation, success=True), float(np.mean(seen)) if seen else 1.0, ""
+
+
+class AttemptRunner:
+    """Runs attempts of one run in its own backend (:meth:`run`), one at a time.
+
+    Built in the writing process from the objects it already loaded, or in a worker by
+    :meth:`from_spec`. With a rerun ``recorder`` every attempt's search tree is logged to it."""
+
+    def __init__(self, task: TaskSpec, level: str, method: str, backend_name: str, seed: int,
+                 config: GenerationConfig, keep_failed: bool = False, recorder: Any = None) -> None:
+        self.task, self.level, self.seed, self.config = task, level, seed, config
+        self.method = get_method(method)
+        self.keep_failed, self.recorder = keep_failed, recorder
+        self.source_demo = load_demo(task.source_demo)
+        self.phases = source.segment_source(self.source_demo, task)
+        self.kin = Kinematics(task.robot)
+        self._backend_cm = make_backend(backend_name, task.robot, task.backend_config(**config.backend_overrides()))
+        self.backend = self._backend_cm.__enter__()
+
+    @classmethod
+    def from_spec(cls, spec: RunSpec, recorder: Any = None) -> AttemptRunner:
+        return cls(load_task(spec.task_path), spec.level, spec.method, spec.backend, spec.seed,
+                   GenerationConfig(**spec.config), spec.keep_failed, recorder)
+
+    def run(self, i: int) -> AttemptOutcome:
+        """Attempt ``i``: sample its scene, search, and replay a found demo open loop to keep that run."""
+        task, backend, config = self.task, self.backend, self.config
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([self.seed, i])
+        sample = sample_scene(task, self.level, rng, backend=backend)
+        search_log = (SearchLog(self.recorder, f"attempts/{i:04d}", i, self.kin, sample.scene)
+                      if self.recorder is not None else None)
+        attempt = Attempt(task, self.source_demo, self.phases, sample.scene, backend, self.kin, self.method, config,
+                          rng, search_log, keep_failed=self.keep_failed)
+        t_setup = time.perf_counter() - t0
+        result = attempt.run()
+        t1 = time.perf_counter()
+        vis = None
+        if result.success and result.demo is not None:
+            result.demo.annotation = annotation_for(task, result.marks)
+            demo, vis, why = (replay_and_measure(backend, task, result.demo, result, config)
+                              if config.replay_check else (result.demo, float("nan"), ""))
+            if demo is None:
+                result = AttemptResult(False, "execution", f"the demo did not replay to success open loop: {why}",
+                                       None, result.steps, result.seconds, failure_phase=len(self.phases),
+                                       tally=result.tally, failed_run=result.demo)
+                vis = None
+            else:
+                result.demo = demo
+        if search_log is not None:
+            search_log.finish(attempt.tree, result.success, result.failure, result.failure_phase, result.reason,
+                              result.tally)
+        result.tree = {}  # the search tree stays in the worker (and the recording): it is not sent back
+        return AttemptOutcome(i, result, vis, t_setup + time.perf_counter() - t1)
+
+    def close(self) -> None:
+        self._backend_cm.__exit__(None, None, None)
+
+
+def lost_outcome(i: int, why: str) -> AttemptOutcome:
+    """The outcome recorded for attempt ``i`` when its worker died running it."""
+    return AttemptOutcome(i, AttemptResult(False, WORKER_LOST, why, None, 0, {}), None, 0.0)
