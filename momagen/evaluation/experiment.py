@@ -14,7 +14,11 @@ order, so at most a couple of cells are in progress at once. Layout::
     DIR/<task>/<level>/<method>/parts/<a>-<b>.log     that process's output
 
 Re-running the same command skips finished cells (same seed, at least the requested attempts)
-and re-runs any other cell from scratch (its folder is deleted first). ``--results R`` copies each
+and resumes an unfinished one inside: ``DIR/<task>/<level>/<method>/plan.json`` records the cell's
+seed, attempts and parts, finished parts are kept and the others continue with
+``momagen.search --resume`` (a cell whose plan does not match, e.g. with more attempts, is
+deleted and re-run from scratch). The search processes die with the grid, even on ``kill -9``
+(``PR_SET_PDEATHSIG``), so a re-run never works beside an orphaned one. ``--results R`` copies each
 finished cell's merged ``stats.json`` to ``R/<task>_<level>_<method>.json`` (no datasets, to commit).
 ``python -m momagen.report DIR`` (or ``R``) turns the cells into the report.
 
@@ -27,7 +31,7 @@ the parts' process seconds, ``attempt_log`` is sorted by attempt) plus ``complet
 from __future__ import annotations
 
 import argparse
-import fcntl
+import ctypes
 import json
 import math
 import os
@@ -43,11 +47,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from momagen.cli import ArgumentParser
 from momagen.errors import MomagenError, UnknownNameError
+from momagen.io.outdir import claim
 from momagen.tamp.methods import METHODS
 from momagen.tamp.tree import COMPONENTS, FAILURES
 from momagen.taskspec.levels import LEVELS
 from momagen.taskspec.task import available_tasks
+from momagen.validation import index
 
 POLL_S = 0.1
 
@@ -114,7 +121,7 @@ def search_command(part: Part, seed: int, out: Path) -> list[str]:
     c = part.cell
     return [sys.executable, "-m", "momagen.search", "--task", c.task, "--level", c.level, "--method", c.method,
             "--seed", str(seed), "--num-demos", str(part.count), "--max-attempts", str(part.count),
-            "--first-attempt", str(part.first), "--out", str(out)]
+            "--first-attempt", str(part.first), "--out", str(out), "--resume"]
 
 
 # ------------------------------------------------------------------ merging the parts of a cell
@@ -183,11 +190,20 @@ def finished_stats(cell: Cell, root: Path) -> dict | None:
 
 # ------------------------------------------------------------------ running parts as local processes
 
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """In a child process (``preexec_fn``): receive SIGTERM when the parent dies, however it dies."""
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def _launch(part: Part, root: Path, seed: int, command: Command) -> tuple[subprocess.Popen, IO[str]]:
-    """Start one part's process, its output going to the part's log file."""
-    log = part.log(root).open("w")
+    """Start one part's process, its output going to the part's log file (appended: a resumed part
+    keeps the log of its earlier sessions)."""
+    log = part.log(root).open("a")
     proc = subprocess.Popen(command(part, seed, part.out(root)), stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL)
+                            stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
     return proc, log
 
 
@@ -221,30 +237,71 @@ def _finish_cell(cell: Cell, root: Path, parts: list[Part], stats: list[dict], s
     return merged
 
 
+def saved_plan(cell: Cell, root: Path, seed: int) -> list[Part] | None:
+    """The parts of an unfinished run of ``cell`` (its ``plan.json``) if it was planned with this seed
+    and number of attempts, else None."""
+    try:
+        plan = json.loads((cell.folder(root) / "plan.json").read_text())
+        if plan["seed"] != seed or plan["attempts"] != cell.attempts:
+            return None
+        parts = [Part(cell, int(first), int(count)) for first, count in plan["parts"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return parts if sum(p.count for p in parts) == cell.attempts else None
+
+
+def finished_part(part: Part, root: Path, seed: int) -> dict | None:
+    """The stats of a part that ran all its attempts in an earlier session, else None."""
+    try:
+        stats = json.loads((part.out(root) / "stats.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return stats if stats.get("seed") == seed and stats.get("attempts") == part.count else None
+
+
+def _start_cell(cell: Cell, root: Path, parts: list[Part], seed: int) -> None:
+    """Clear the cell's folder and record its plan (a cell whose plan is kept is not cleared)."""
+    shutil.rmtree(cell.folder(root), ignore_errors=True)
+    (cell.folder(root) / "parts").mkdir(parents=True)
+    write_json_atomic(cell.folder(root) / "plan.json", {"seed": seed, "attempts": cell.attempts,
+                                                        "parts": [[p.first, p.count] for p in parts]})
+
+
 def run_cells(cells: Sequence[Cell], root: Path, workers: int, seed: int,
               command: Command = search_command) -> Iterator[tuple[Cell, dict | str]]:
-    """Run ``cells`` from scratch, ``workers`` processes at a time; yield ``(cell, merged stats)`` as
-    each cell completes, or ``(cell, error text)`` when one of its processes failed (the cell is then
-    left incomplete). A cell's folder is cleared when its first part starts. Stopping the iteration
-    (or Ctrl-C) terminates the running processes."""
-    plan = {cell: parts_of(cell, workers) for cell in cells}
-    pending = deque(p for cell in cells for p in plan[cell])
-    running: dict[subprocess.Popen, tuple[Part, IO[str]]] = {}
+    """Run ``cells``, ``workers`` processes at a time; yield ``(cell, merged stats)`` as each cell
+    completes, or ``(cell, error text)`` when one of its processes failed (the cell is then left
+    incomplete). A cell with a matching ``plan.json`` resumes (finished parts are kept, the others
+    continue); any other cell's folder is cleared when its first part starts. Stopping the
+    iteration (or Ctrl-C) terminates the running processes."""
+    plan = {}
     done: dict[Cell, dict[int, dict]] = {cell: {} for cell in cells}
     started: dict[Cell, float] = {}
+    for cell in cells:
+        kept = saved_plan(cell, root, seed)
+        plan[cell] = kept or parts_of(cell, workers)
+        if kept is not None:
+            started[cell] = time.perf_counter()
+            done[cell] = {p.first: stats for p in kept if (stats := finished_part(p, root, seed)) is not None}
+    pending = deque(p for cell in cells for p in plan[cell] if p.first not in done[cell])
+    running: dict[subprocess.Popen, tuple[Part, IO[str]]] = {}
     failed: set[Cell] = set()
     try:
+        for cell in cells:
+            if done[cell] and len(done[cell]) == len(plan[cell]):  # every part had finished: only the merge was left
+                yield cell, _finish_cell(cell, root, plan[cell], [done[cell][f] for f in sorted(done[cell])], seed, 0.0)
         while pending or running:
             while pending and len(running) < workers:
                 part = pending.popleft()
                 if part.cell in failed:
                     continue
                 if part.cell not in started:
-                    shutil.rmtree(part.cell.folder(root), ignore_errors=True)
-                    (part.cell.folder(root) / "parts").mkdir(parents=True)
+                    _start_cell(part.cell, root, plan[part.cell], seed)
                     started[part.cell] = time.perf_counter()
                 proc, log = _launch(part, root, seed, command)
                 running[proc] = (part, log)
+            if not running:
+                continue
             proc = _wait_any({p: part for p, (part, _) in running.items()})
             part, log = running.pop(proc)
             log.close()
@@ -303,14 +360,14 @@ def progress_line(index: int, total: int, cell: Cell, result: dict | str, skippe
 
 def check_seed(cell: Cell, root: Path, seed: int) -> None:
     """A cell folder finished with another seed belongs to another experiment: refuse to mix them."""
-    path = cell.folder(root) / "stats.json"
-    try:
-        stats = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return
-    if stats.get("complete") and stats.get("seed") != seed:
-        raise MomagenError(f"{path} was run with --seed {stats.get('seed')}, not {seed}; use the same --seed to "
-                           f"resume this grid or choose another --out")
+    for path, done_key in ((cell.folder(root) / "stats.json", "complete"), (cell.folder(root) / "plan.json", None)):
+        try:
+            stats = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if (done_key is None or stats.get(done_key)) and stats.get("seed") != seed:
+            raise MomagenError(f"{path} was run with --seed {stats.get('seed')}, not {seed}; use the same --seed to "
+                               f"resume this grid or choose another --out")
 
 
 def run_grid(cells: Sequence[Cell], root: Path, workers: int, seed: int, results: Path | None = None,
@@ -375,7 +432,7 @@ def grid_cells(tasks: Sequence[str], levels: Sequence[str], methods: Sequence[st
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m momagen.experiment", description=__doc__.split("\n")[0])
+    parser = ArgumentParser(prog="python -m momagen.experiment", description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", nargs="+", default=["all"], help="task names or 'all' (default)")
     parser.add_argument("--levels", nargs="+", default=list(LEVELS), help="levels or 'all' (default D0 D1 D2)")
     parser.add_argument("--methods", nargs="+", default=["all"], help="method names or 'all' (default: every registered)")
@@ -383,7 +440,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--attempts-for", nargs="+", default=[], metavar="TASK=N", help="attempts per cell for a task")
     parser.add_argument("--out", type=Path, required=True, help="the grid's folder (resumed if it exists)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes at a time (default: cores)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=index, default=0)
     parser.add_argument("--results", type=Path, default=None,
                         help="copy each finished cell's stats.json to RESULTS/<task>_<level>_<method>.json")
     return parser.parse_args(argv)
@@ -403,13 +460,7 @@ def cells_from_args(args: argparse.Namespace) -> list[Cell]:
 
 def lock(root: Path):
     """An exclusive lock on ``root`` (released at exit): two grids writing one folder would mix cells."""
-    root.mkdir(parents=True, exist_ok=True)
-    handle = (root / ".lock").open("w")
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        raise MomagenError(f"another momagen.experiment is running on {root}; wait for it or choose another --out") from None
-    return handle
+    return claim(root, "momagen.experiment", resume=True)
 
 
 def stop_on_sigterm() -> None:

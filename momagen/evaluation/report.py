@@ -27,7 +27,6 @@ The claims section checks four statements of the paper against the numbers (see 
 
 from __future__ import annotations
 
-import argparse
 import csv
 import html
 import io
@@ -47,6 +46,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import ConvexHull, QhullError  # noqa: E402
 
+from momagen.cli import ArgumentParser  # noqa: E402
 from momagen.errors import MomagenError  # noqa: E402
 from momagen.io.demos import list_demos, load_demo  # noqa: E402
 from momagen.tamp.tree import COMPONENTS, FAILURES  # noqa: E402
@@ -100,6 +100,39 @@ def is_cell_stats(data: object) -> bool:
             and isinstance(data.get("visibility_nav"), dict))
 
 
+def check_cell_values(data: dict, path: Path) -> None:
+    """The numbers a report is made of have the types and ranges momagen.search writes; else a
+    :class:`MomagenError` naming the file and the field."""
+    def bad(fld: str, expected: str, value: object) -> MomagenError:
+        return MomagenError(f"{path}, field '{fld}': expected {expected}, got {value!r:.60}")
+
+    def number(value: object) -> bool:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+    for fld in ("task", "level", "method"):
+        if not isinstance(data[fld], str):
+            raise bad(fld, "a name", data[fld])
+    for fld in ("attempts", "successes"):
+        if not (isinstance(data[fld], int) and not isinstance(data[fld], bool) and data[fld] >= 0):
+            raise bad(fld, "a count >= 0", data[fld])
+    if data["successes"] > data["attempts"]:
+        raise bad("successes", f"at most attempts ({data['attempts']})", data["successes"])
+    if not isinstance(data["failures"], dict) or not all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in data["failures"].values()):
+        raise bad("failures", "a mapping of failure class to count >= 0", data["failures"])
+    per_demo = data["visibility_nav"].get("per_demo", [])
+    if not isinstance(per_demo, list) or not all(v is None or (number(v) and 0 <= v <= 1) or
+                                                 (isinstance(v, float) and math.isnan(v)) for v in per_demo):
+        raise bad("visibility_nav.per_demo", "a list of fractions in [0, 1]", per_demo)
+    t = data["time"]
+    if not isinstance(t, dict) or not number(t.get("total_s", 0)) or not isinstance(t.get("by_component", {}), dict) \
+            or not all(number(v) and v >= 0 for v in t.get("by_component", {}).values()):
+        raise bad("time", "total_s and by_component seconds >= 0", t)
+    log = data.get("attempt_log", [])
+    if not isinstance(log, list) or not all(isinstance(e, dict) and isinstance(e.get("attempt"), int) for e in log):
+        raise bad("attempt_log", "a list of attempts with an integer 'attempt'", log)
+
+
 def _read_json(path: Path) -> object:
     try:
         return json.loads(path.read_text())
@@ -122,6 +155,7 @@ def load_cells(root: Path) -> tuple[list[CellData], list[str]]:
         if not is_cell_stats(data):
             notes.append(f"skipped {path}: not a cell's stats.json")
             continue
+        check_cell_values(data, path)
         cell = CellData(data, datasets)
         if cell.key in cells:
             notes.append(f"skipped {path}: cell {' '.join(cell.key)} already read from another file")
@@ -881,6 +915,14 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     """Build the report of the cells under ``root`` into ``out`` (default ``root/report``); returns ``out``."""
     cells, notes = load_cells(root)
     out = Path(out) if out is not None else Path(root) / "report"
+    try:
+        return _write_report(root, out, cells, notes)
+    except OSError as exc:
+        raise MomagenError(f"cannot write the report into {out}: {exc.strerror or exc}"
+                           + (f" ({exc.filename})" if exc.filename else "")) from None
+
+
+def _write_report(root: Path, out: Path, cells: list[CellData], notes: list[str]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     tasks, _, _ = grid_axes(cells)
     tables = {"cells": cells_table(cells), "success_rate": success_table(cells), "visibility": visibility_table(cells),
@@ -922,7 +964,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m momagen.report", description=__doc__.split("\n")[0])
+    parser = ArgumentParser(prog="python -m momagen.report", description=__doc__.split("\n")[0])
     parser.add_argument("dir", type=Path, help="a grid folder of momagen.experiment, or a folder of its copied stats")
     parser.add_argument("--out", type=Path, default=None, help="report folder (default DIR/report)")
     args = parser.parse_args(argv)

@@ -13,7 +13,6 @@ beside a third-person view that follows the base, one frame every ``--frame-ever
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import time
@@ -23,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from momagen.cli import ArgumentParser
 from momagen.errors import SpecError
 from momagen.io.demos import Demo, load_demo, pose7, scene_from_data
 from momagen.io.video import SideBySideVideo
@@ -30,6 +30,7 @@ from momagen.sim_backends import BackendConfig, make_backend
 from momagen.sim_backends.base import GRASP_MODES
 from momagen.taskspec.predicates import make_checker
 from momagen.taskspec.task import TaskSpec, load_task
+from momagen.validation import count, index
 from momagen.world.scene import SceneSpec
 
 log = logging.getLogger(__name__)
@@ -96,10 +97,37 @@ def backend_config_for(demo: Demo) -> BackendConfig:
                                        where=f"{demo.path}: backend_config")
 
 
+def check_actions(demo: Demo, task: TaskSpec) -> None:
+    """The demo's actions fit the task's robot and are finite; else a :class:`SpecError` naming the
+    file, the demo and the first bad step."""
+    where = f"data/{demo.name}/actions"
+    dim = task.robot.action_dim
+    if demo.actions.ndim != 2 or demo.actions.shape[1] != dim:
+        raise SpecError(str(demo.path), where, f"has shape {demo.actions.shape}, expected (T, {dim}) for robot "
+                                               f"{task.robot.name}")
+    bad = np.flatnonzero(~np.isfinite(demo.actions).all(axis=1))
+    if bad.size:
+        raise SpecError(str(demo.path), f"{where}[{bad[0]}]", f"step {bad[0]} is not finite: {demo.actions[bad[0]]}")
+
+
+def check_video_path(path: Path) -> None:
+    """``path`` can be written (its folder made): checked before a replay, not after it."""
+    existed = path.exists()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "ab"):
+            pass
+        if not existed:
+            path.unlink()
+    except OSError as exc:
+        raise SpecError(path, None, f"the video cannot be written there ({exc.strerror or exc})") from None
+
+
 def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, video: str | Path | None = None,
                 config: BackendConfig | None = None, frame_every: int = 2) -> ReplayResult:
     """Replay ``demo`` open loop in a new backend and evaluate ``task``'s success predicate."""
     t0 = time.perf_counter()
+    check_actions(demo, task)
     backend_name = backend_name or str(demo.attrs.get("backend") or "pybullet")
     made_with = backend_config_for(demo)
     config = config or made_with
@@ -151,23 +179,25 @@ def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, vid
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m momagen.replay",
-                                     description="Replay a demo open loop and check the task's success.")
+    parser = ArgumentParser(prog="python -m momagen.replay",
+                            description="Replay a demo open loop and check the task's success.")
     parser.add_argument("file", type=Path, help="a demo file (HDF5, robomimic layout)")
-    parser.add_argument("--demo", type=int, default=0, help="index i of data/demo_i (default 0)")
+    parser.add_argument("--demo", type=index, default=0, help="index i of data/demo_i (default 0)")
     parser.add_argument("--video", type=Path, default=None, help="write an mp4 of the replay here")
     parser.add_argument("--backend", default=None, help="simulator backend (default: the one the file was made with)")
     parser.add_argument("--task", default=None, help="task name or folder (default: from the file)")
-    parser.add_argument("--frame-every", type=int, default=2, help="video frame every N steps (default 2: 15 fps)")
+    parser.add_argument("--frame-every", type=count, default=2, help="video frame every N steps (default 2: 15 fps)")
     parser.add_argument("--grasp-mode", choices=GRASP_MODES, default=None,
                         help="replay with this grasp model (default: the one the file was made with; another one is warned about)")
     args = parser.parse_args(argv)
     demo = load_demo(args.file, args.demo)
+    if args.video is not None:
+        check_video_path(args.video)
     task = task_for_demo(demo, args.task)
     config = backend_config_for(demo)
     if args.grasp_mode is not None:
         config = replace(config, grasp_mode=args.grasp_mode)
-    result = replay_demo(demo, task, args.backend, args.video, config=config, frame_every=max(1, args.frame_every))
+    result = replay_demo(demo, task, args.backend, args.video, config=config, frame_every=args.frame_every)
     verdict = "SUCCESS" if result.success else "FAILURE"
     print(f"{verdict}: {result.task} {args.file}:{demo.name} replayed open loop for {result.steps} steps: "
           f"{result.reason}")
