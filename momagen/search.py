@@ -45,7 +45,8 @@ from tqdm import tqdm
 
 from momagen.cli import ArgumentParser, Interrupts, run
 from momagen.errors import MomagenError, SpecError, UnknownNameError
-from momagen.executors.attempt import AttemptOutcome, AttemptRunner
+from momagen.executors.attempt import AttemptOutcome, AttemptRunner, RunSpec
+from momagen.executors.local import InProcessExecutor, ProcessPoolAttempts
 from momagen.io.demos import JSON_ATTRS, DatasetInfo, Demo, DemoWriter, demo_index, read_attrs, scene_to_dict
 from momagen.io.outdir import check_target, claim
 from momagen.io.replay import replay_demo
@@ -124,6 +125,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Argum
     parser.add_argument("--first-attempt", type=index, default=0,
                         help="index of the first attempt (to split one seed's attempts across processes)")
     parser.add_argument("--list-methods", action="store_true", help="print each method's constraints and exit")
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="where attempts run: local processes (default) or a Ray cluster")
+    parser.add_argument("--workers", type=count, default=1,
+                        help="attempts run at a time (default 1: in this process); the dataset does not depend on it")
+    parser.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT",
+                        help="with --executor ray: the cluster to use (default: a private Ray instance here)")
     obs = parser.add_argument_group(
         "observations", "render each kept demo's camera observations into dataset.hdf5 as it is written: the keys "
                         "of python -m momagen.render_obs (obs/<camera>_rgb, _depth, _seg, obs/pointcloud_*, obs_steps)")
@@ -183,6 +190,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"{obs_options[0]} needs --obs (it says how the kept demos' observations are rendered)")
     if args.resume and args.out is None:
         parser.error("--resume needs --out (the folder of the run to continue)")
+    if args.ray_address is not None and args.executor != "ray":
+        parser.error("--ray-address needs --executor ray")
+    if args.rerun and (args.executor != "local" or args.workers > 1):
+        parser.error("--rerun records the search in this process: use it with --executor local --workers 1")
     task = load_task(args.task)
     obs_settings = None
     if args.obs is not None:
@@ -251,23 +262,23 @@ def main(argv: list[str] | None = None) -> int:
             with writing(dataset):
                 writer.file["data"].attrs["render_obs"] = obs_settings.record(task.pointcloud_crop)
                 writer.file.flush()
-        runner = AttemptRunner(task, args.level, method.name, args.backend, args.seed, config, args.keep_failed,
-                               recorder)
-        stack.callback(runner.close)
+        executor = make_executor(args, task, method.name, config, recorder)
+        stack.callback(executor.close)
         bar = tqdm(total=args.num_demos, initial=min(stats.successes, args.num_demos), unit="demo", dynamic_ncols=True,
                    file=sys.stderr)
         stack.callback(bar.close)
         try:
-            for i in range(start, end):
-                if stats.successes >= args.num_demos:
-                    break
+            outcomes = executor.outcomes(range(start if stats.successes < args.num_demos else end, end))
+            stack.callback(outcomes.close)
+            for outcome in outcomes:
                 interrupts.check()
-                outcome = runner.run(i)
                 with interrupts.deferred():
                     record(outcome, stats, writer, failed_writer, task, obs_settings, out, args, backend_config)
                 if outcome.result.success:
                     bar.update(1)
                 bar.set_postfix(attempts=stats.attempts, rate=f"{stats.successes / stats.attempts:.2f}")
+                if stats.successes >= args.num_demos:
+                    break
             interrupts.check()
         except KeyboardInterrupt:
             interrupts.acknowledge()
@@ -283,6 +294,20 @@ def main(argv: list[str] | None = None) -> int:
     if interrupted:
         print(f"interrupted: continue with the same command and --resume --out {out}", file=sys.stderr)
     return 130 if interrupted else 0
+
+
+def make_executor(args: argparse.Namespace, task: TaskSpec, method: str, config, recorder):
+    """The executor of ``--executor`` and ``--workers`` (see :mod:`momagen.executors`)."""
+    if args.executor == "ray":
+        from momagen.executors.ray_executor import RayAttempts
+
+        return RayAttempts(RunSpec.of(task, args.level, method, args.backend, args.seed, config, args.keep_failed),
+                           args.workers, args.ray_address)
+    if args.workers > 1:
+        return ProcessPoolAttempts(RunSpec.of(task, args.level, method, args.backend, args.seed, config,
+                                              args.keep_failed), args.workers)
+    return InProcessExecutor(AttemptRunner(task, args.level, method, args.backend, args.seed, config,
+                                           args.keep_failed, recorder))
 
 
 def record(outcome: AttemptOutcome, stats: RunStats, writer: DemoWriter, failed_writer: DemoWriter | None,
