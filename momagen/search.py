@@ -32,10 +32,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
+import textwrap
 import time
 from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, closing, contextmanager
 from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
@@ -43,17 +45,28 @@ from pathlib import Path
 import h5py
 from tqdm import tqdm
 
-from momagen.cli import ArgumentParser, Interrupts, run
+from momagen.cli import EXIT_USER_ERROR, ArgumentParser, Interrupts, run
 from momagen.errors import MomagenError, SpecError, UnknownNameError
 from momagen.executors.attempt import AttemptOutcome, AttemptRunner, RunSpec
 from momagen.executors.local import InProcessExecutor, ProcessPoolAttempts
-from momagen.io.demos import JSON_ATTRS, DatasetInfo, Demo, DemoWriter, demo_index, read_attrs, scene_to_dict
+from momagen.io.demos import (
+    JSON_ATTRS,
+    DatasetInfo,
+    Demo,
+    DemoWriter,
+    NoSpaceError,
+    demo_index,
+    load_demo,
+    read_attrs,
+    scene_to_dict,
+)
 from momagen.io.outdir import check_target, claim
 from momagen.io.replay import replay_demo
 from momagen.io.run_stats import RunStats, resume_point, write_stats
 from momagen.obs import CAMERAS, MODALITIES, VOXEL_M, RenderSettings, check_cameras, render_group
 from momagen.sim_backends import BackendConfig, available_backends
-from momagen.tamp.config import load_config
+from momagen.tamp import source
+from momagen.tamp.config import GenerationConfig, load_config
 from momagen.tamp.constraints import CONSTRAINTS
 from momagen.tamp.generator import AttemptResult
 from momagen.tamp.methods import METHODS, Method, get_method
@@ -149,12 +162,23 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Argum
 
 @contextmanager
 def writing(path: Path) -> Iterator[None]:
-    """An OSError while writing ``path`` (full disk, read-only or removed folder) as a user error."""
+    """An OSError while writing ``path`` (full disk, read-only or removed folder) as a user error.
+
+    For an HDF5 file the process then ends at once (exit 2, the error on stderr) without closing
+    the file: HDF5 flushes on close, fails again and can crash the interpreter (seen with h5py 3.16
+    when writes fail with EFBIG), while the file on disk keeps its last flush, whole demos only, and
+    ``stats.json`` the attempts up to that demo (it is written after each attempt)."""
     try:
         yield
+    except NoSpaceError as exc:
+        raise MomagenError(f"{exc}: free space and continue with --resume") from None
     except OSError as exc:
-        raise MomagenError(f"writing {path} failed ({exc.strerror or exc}); the demos written before are kept: "
-                           f"fix the cause and continue with --resume") from None
+        message = (f"writing {path} failed ({exc.strerror or exc}); the demos written before are kept: fix the "
+                   f"cause and continue with --resume")
+        if path.suffix == ".hdf5":
+            print(textwrap.fill(f"error: {message}", width=100), file=sys.stderr, flush=True)
+            os._exit(EXIT_USER_ERROR)
+        raise MomagenError(message) from None
 
 
 def check_same_run(path: Path, info: DatasetInfo) -> None:
@@ -210,8 +234,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         backend_config = task.backend_config(**config.backend_overrides())
     except SpecError as exc:
-        source = f"{task.path} (sim:)" + (f" and {args.config}" if args.config else "")
-        raise SpecError(source, exc.field, exc.message) from None
+        origin = f"{task.path} (sim:)" + (f" and {args.config}" if args.config else "")
+        raise SpecError(origin, exc.field, exc.message) from None
     if not task.source_demo.is_file():
         raise MomagenError(f"task {task.name} has no source demo at {task.source_demo}; record one first")
     max_attempts = args.max_attempts or 3 * args.num_demos
@@ -227,7 +251,10 @@ def main(argv: list[str] | None = None) -> int:
     stats = RunStats(task.name, args.level, method.name, args.backend, args.seed, backend_config.grasp_mode)
     first = args.attempt if args.attempt is not None else args.first_attempt
     interrupted = False
+    source_demo = load_demo(task.source_demo)  # checked here, before anything is created
+    phases = source.segment_source(source_demo, task)
     with ExitStack() as stack:
+        executor = stack.enter_context(closing(make_executor(args, task, method.name, config, source_demo, phases)))
         stack.enter_context(claim(out, "momagen.search", resume=args.resume))
         dataset, failed = out / "dataset.hdf5", out / "failed.hdf5"
         resuming = args.resume and dataset.is_file()
@@ -258,12 +285,11 @@ def main(argv: list[str] | None = None) -> int:
 
             recorder = Recorder(next_recording(out), app_id=f"momagen_{task.name}")
             stack.callback(recorder.close)
+            executor.runner.recorder = recorder  # --rerun runs in this process (checked above)
         if obs_settings is not None:
             with writing(dataset):
                 writer.file["data"].attrs["render_obs"] = obs_settings.record(task.pointcloud_crop)
                 writer.file.flush()
-        executor = make_executor(args, task, method.name, config, recorder)
-        stack.callback(executor.close)
         bar = tqdm(total=args.num_demos, initial=min(stats.successes, args.num_demos), unit="demo", dynamic_ncols=True,
                    file=sys.stderr)
         stack.callback(bar.close)
@@ -296,8 +322,10 @@ def main(argv: list[str] | None = None) -> int:
     return 130 if interrupted else 0
 
 
-def make_executor(args: argparse.Namespace, task: TaskSpec, method: str, config, recorder):
-    """The executor of ``--executor`` and ``--workers`` (see :mod:`momagen.executors`)."""
+def make_executor(args: argparse.Namespace, task: TaskSpec, method: str, config: GenerationConfig,
+                  source_demo: Demo, phases: tuple) -> InProcessExecutor | ProcessPoolAttempts:
+    """The executor of ``--executor`` and ``--workers`` (see :mod:`momagen.executors`); a Ray cluster
+    that cannot be reached is a user error, raised before the output folder is made."""
     if args.executor == "ray":
         from momagen.executors.ray_executor import RayAttempts
 
@@ -307,7 +335,7 @@ def make_executor(args: argparse.Namespace, task: TaskSpec, method: str, config,
         return ProcessPoolAttempts(RunSpec.of(task, args.level, method, args.backend, args.seed, config,
                                               args.keep_failed), args.workers)
     return InProcessExecutor(AttemptRunner(task, args.level, method, args.backend, args.seed, config,
-                                           args.keep_failed, recorder))
+                                           args.keep_failed, source_demo=source_demo, phases=phases))
 
 
 def record(outcome: AttemptOutcome, stats: RunStats, writer: DemoWriter, failed_writer: DemoWriter | None,

@@ -71,3 +71,42 @@ def test_a_killed_ray_worker_costs_only_its_attempt(cluster):
     for got, want in zip(outcomes, expected):  # the killed attempt was run again, to the same result
         assert (got.result.success, got.result.failure, got.result.steps) == \
             (want.result.success, want.result.failure, want.result.steps)
+
+
+def expected_outcomes(indices) -> list[tuple]:
+    local = AttemptRunner(load_task("pick_cup"), "D0", "momagen", "pybullet", 3, GenerationConfig())
+    try:
+        return [(o.index, o.result.success, o.result.failure, o.result.steps) for o in map(local.run, indices)]
+    finally:
+        local.close()
+
+
+def test_a_killed_local_worker_costs_only_its_attempts():
+    from momagen.executors.local import ProcessPoolAttempts
+
+    spec = RunSpec.of(load_task("pick_cup"), "D0", "momagen", "pybullet", 3, GenerationConfig(), False)
+    executor = ProcessPoolAttempts(spec, 2)
+    try:
+        outcomes = executor.outcomes(range(3))
+        first = next(outcomes)  # the workers are up and busy with attempts 1 and 2 now
+        victim = next(iter(executor._pool._processes.values())).pid
+        os.kill(victim, signal.SIGKILL)
+        rest = list(outcomes)
+    finally:
+        executor.close()
+    got = [(o.index, o.result.success, o.result.failure, o.result.steps) for o in [first, *rest]]
+    assert got == expected_outcomes(range(3))  # the lost attempts ran again, to the same results
+
+
+def test_the_grid_runs_a_cell_on_ray(tmp_path, cluster):
+    proc = subprocess.run([sys.executable, "-m", "momagen.experiment", "--tasks", "pick_cup", "--levels", "D0",
+                           "--methods", "momagen", "--attempts", "2", "--workers", "2", "--seed", "3", "--executor", "ray",
+                           "--ray-address", cluster, "--out", str(tmp_path / "grid")],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    import json
+
+    stats = json.loads((tmp_path / "grid" / "pick_cup" / "D0" / "momagen" / "stats.json").read_text())
+    assert stats["complete"] and [a["attempt"] for a in stats["attempt_log"]] == [0, 1]
+    assert [(a["attempt"], a["success"], a["failure"], a["steps"]) for a in stats["attempt_log"]] == \
+        expected_outcomes(range(2))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import random
+import resource
 import signal
 import subprocess
 import sys
@@ -13,6 +14,9 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
+
+from momagen.io.demos import list_demos, load_demo
 
 SEARCH = [sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D0", "--num-demos", "3",
           "--seed", "3"]
@@ -44,10 +48,16 @@ def assert_same_run(a: Path, b: Path) -> None:
     assert strip[0] == strip[1]
 
 
-def test_killed_and_terminated_runs_resume_to_the_uninterrupted_run(tmp_path):
-    whole = tmp_path / "whole"
-    proc = subprocess.run([*SEARCH, "--out", str(whole)], capture_output=True, text=True, timeout=600)
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory) -> Path:
+    """The uninterrupted run."""
+    out = tmp_path_factory.mktemp("resume") / "whole"
+    proc = subprocess.run([*SEARCH, "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def test_killed_and_terminated_runs_resume_to_the_uninterrupted_run(tmp_path, whole):
     out = tmp_path / "interrupted"
     rng = random.Random()
     moments = []
@@ -68,6 +78,31 @@ def test_killed_and_terminated_runs_resume_to_the_uninterrupted_run(tmp_path):
                 assert all(k.startswith("demo_") for k in f["data"])
     proc = subprocess.run([*SEARCH, "--out", str(out), "--resume"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, (moments, proc.stderr[-3000:])
+    assert_same_run(whole, out)
+
+
+def small_files(limit: int):
+    def apply() -> None:  # a full disk, as this process sees one: writes past ``limit`` bytes fail (EFBIG)
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return apply
+
+
+def test_a_full_disk_is_one_error_and_the_run_resumes(tmp_path, whole):
+    out = tmp_path / "full"
+    size = (whole / "dataset.hdf5").stat().st_size
+    proc = subprocess.run([*SEARCH, "--out", str(out)], capture_output=True, text=True, timeout=600,
+                          preexec_fn=small_files(size))  # room for 3 demos, less the margin kept
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    err = " ".join(proc.stderr.split())
+    assert "Traceback" not in err and "dataset.hdf5: no space for another demo" in err and "--resume" in err
+    demos = list_demos(out / "dataset.hdf5")
+    assert 1 <= len(demos) < 3
+    for i in range(len(demos)):
+        load_demo(out / "dataset.hdf5", i)  # whole and checksummed
+    proc = subprocess.run([*SEARCH, "--out", str(out), "--resume"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
     assert_same_run(whole, out)
 
 

@@ -2,6 +2,7 @@
 
     python -m momagen.experiment --tasks all|T... --levels D0 D1 D2 --methods all|M... --attempts N --out DIR
         [--workers K] [--seed S] [--attempts-for TASK=N ...] [--results RESULTS_DIR]
+        [--executor local|ray [--ray-address auto|HOST:PORT]]
 
 Every cell's attempts are split into at most ``K`` *parts* (disjoint attempt ranges of one seed;
 attempt ``i`` is seeded by ``default_rng([seed, i])``, so a cell is the same whatever the split),
@@ -122,6 +123,16 @@ def search_command(part: Part, seed: int, out: Path) -> list[str]:
     return [sys.executable, "-m", "momagen.search", "--task", c.task, "--level", c.level, "--method", c.method,
             "--seed", str(seed), "--num-demos", str(part.count), "--max-attempts", str(part.count),
             "--first-attempt", str(part.first), "--out", str(out), "--resume"]
+
+
+def ray_command(workers: int, address: str | None) -> Command:
+    """With ``--executor ray``: each cell is one part, one ``momagen.search`` process whose attempts
+    run on ``workers`` Ray actors (of the cluster at ``address``, or of a private Ray instance)."""
+    def command(part: Part, seed: int, out: Path) -> list[str]:
+        extra = ["--executor", "ray", "--workers", str(workers)]
+        return search_command(part, seed, out) + extra + (["--ray-address", address] if address else [])
+
+    return command
 
 
 # ------------------------------------------------------------------ merging the parts of a cell
@@ -441,6 +452,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, required=True, help="the grid's folder (resumed if it exists)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes at a time (default: cores)")
     parser.add_argument("--seed", type=index, default=0)
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="local: --workers search processes at a time; ray: one search per cell, its attempts "
+                             "on --workers Ray actors")
+    parser.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT",
+                        help="with --executor ray: the cluster (default: a private Ray instance per cell)")
     parser.add_argument("--results", type=Path, default=None,
                         help="copy each finished cell's stats.json to RESULTS/<task>_<level>_<method>.json")
     return parser.parse_args(argv)
@@ -474,10 +490,16 @@ def stop_on_sigterm() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     cells = cells_from_args(args)
+    if args.ray_address is not None and args.executor != "ray":
+        raise MomagenError("--ray-address needs --executor ray")
     stop_on_sigterm()
     handle = lock(args.out)
     try:
-        failed = run_grid(cells, args.out, args.workers, args.seed, args.results)
+        if args.executor == "ray":
+            failed = run_grid(cells, args.out, 1, args.seed, args.results,
+                              command=ray_command(args.workers, args.ray_address))
+        else:
+            failed = run_grid(cells, args.out, args.workers, args.seed, args.results)
     finally:
         handle.close()
     if failed:

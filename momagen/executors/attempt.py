@@ -111,12 +111,13 @@ class AttemptRunner:
     :meth:`from_spec`. With a rerun ``recorder`` every attempt's search tree is logged to it."""
 
     def __init__(self, task: TaskSpec, level: str, method: str, backend_name: str, seed: int,
-                 config: GenerationConfig, keep_failed: bool = False, recorder: Any = None) -> None:
+                 config: GenerationConfig, keep_failed: bool = False, recorder: Any = None,
+                 source_demo: Demo | None = None, phases: tuple[source.PhaseSegments, ...] | None = None) -> None:
         self.task, self.level, self.seed, self.config = task, level, seed, config
         self.method = get_method(method)
         self.keep_failed, self.recorder = keep_failed, recorder
-        self.source_demo = load_demo(task.source_demo)
-        self.phases = source.segment_source(self.source_demo, task)
+        self.source_demo = source_demo if source_demo is not None else load_demo(task.source_demo)
+        self.phases = phases if phases is not None else source.segment_source(self.source_demo, task)
         self.kin = Kinematics(task.robot)
         self._backend_cm = make_backend(backend_name, task.robot, task.backend_config(**config.backend_overrides()))
         self.backend = self._backend_cm.__enter__()

@@ -67,7 +67,7 @@ class ProcessPoolAttempts:
 
     def outcomes(self, indices: Iterable[int]) -> Iterator[AttemptOutcome]:
         todo = iter(indices)
-        pool = self._new_pool()
+        pool = self._pool or self._new_pool()  # kept across calls: its workers stay loaded
         flight: dict[int, Future] = {}
         tries: dict[int, int] = {}
         order: list[int] = []

@@ -7,11 +7,13 @@ task and source demo by the paths the run records). Outcomes come back in attemp
 local executor's. An actor that dies (its process killed, its node lost) costs the attempts it
 held: each is run once more on a new actor, and one that loses its worker again is recorded as
 :data:`~momagen.executors.attempt.WORKER_LOST`. The actors are killed when the run ends or is
-interrupted.
+interrupted. A private instance starts its workers at niceness 0 (Ray's default is 15); on a
+cluster, start the nodes with ``RAY_worker_niceness=0 ray start ...`` for the same.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable, Iterator
 from typing import Any
 
@@ -26,8 +28,6 @@ class _Worker:
         self.runner = AttemptRunner.from_spec(spec)
 
     def pid(self) -> int:
-        import os
-
         return os.getpid()
 
     def run(self, i: int) -> AttemptOutcome:
@@ -49,14 +49,23 @@ class RayAttempts:
     def __init__(self, spec: RunSpec, workers: int, address: str | None = None) -> None:
         ray = _ray()
         self.ray, self.spec, self.workers = ray, spec, workers
-        if not ray.is_initialized():
+        self._owns_ray = not ray.is_initialized()
+        if self._owns_ray:
             try:
                 if address is None:
+                    # Ray starts workers at niceness 15 by default, so that they yield to the driver; here
+                    # the workers are the work, and on a busy machine a niced worker is starved.
+                    os.environ.setdefault("RAY_worker_niceness", "0")
                     ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
                 else:
                     ray.init(address=address, include_dashboard=False, log_to_driver=False)
             except (ConnectionError, ValueError, RuntimeError) as exc:
                 raise MomagenError(f"cannot connect to the Ray cluster at --ray-address {address}: {exc}") from None
+        cpus = int(ray.cluster_resources().get("CPU", 0))
+        if cpus < workers:  # the actors beyond the cluster's CPUs would wait for one forever
+            self.close()
+            raise MomagenError(f"the Ray cluster at {address or 'this machine'} has {cpus} CPUs, fewer than "
+                               f"--workers {workers} (one CPU per worker)")
         self._actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_Worker)
         self.actors = [self._actor_cls.remote(spec) for _ in range(workers)]
 
@@ -102,6 +111,8 @@ class RayAttempts:
         return self.ray.get([a.pid.remote() for a in self.actors])
 
     def close(self) -> None:
-        for actor in self.actors:
+        for actor in getattr(self, "actors", []):
             self.ray.kill(actor)
         self.actors = []
+        if self._owns_ray and self.ray.is_initialized():
+            self.ray.shutdown()

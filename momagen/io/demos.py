@@ -51,6 +51,8 @@ from __future__ import annotations
 
 import json
 import logging
+import resource
+import shutil
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -390,6 +392,34 @@ def write_demo(group: h5py.Group, demo: Demo) -> None:
 
 
 STAGING_PREFIX = ".partial_"  # a demo being written: /.partial_demo_<i>, outside data/
+SPACE_FACTOR, SPACE_MARGIN = 1.5, 1 << 20  # bytes a demo needs on disk: its arrays' x 1.5, + 1 MiB
+
+
+class NoSpaceError(SpecError):
+    """Not enough room left for the next demo (the disk, or the process's file-size limit)."""
+
+
+def demo_nbytes(demo: Demo) -> int:
+    """The bytes of a demo's arrays (states, obs and datagen_info are written for its rows and ``final``)."""
+    per_frames = sum(int(np.asarray(getattr(f, k)).nbytes) for f in (demo.obs, demo.final)
+                     for k in ("q", "qd", "base_pose", "eef_pose", "gripper_width", "proprio"))
+    poses = sum(int(p.nbytes) for f in (demo.obs, demo.final) for p in f.object_poses.values())
+    return int(np.asarray(demo.actions).nbytes) * 3 + 2 * per_frames + 3 * poses
+
+
+def check_space(path: Path, nbytes: int) -> None:
+    """Refuse, before writing, a demo of ``nbytes`` that would not fit: HDF5 does not survive writes
+    that fail half-way (its cache is left inconsistent and h5py 3.16 can crash), so a full disk is
+    reported here, with the file still at its last flush."""
+    need = int(nbytes * SPACE_FACTOR) + SPACE_MARGIN
+    room = shutil.disk_usage(path.parent).free
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY:
+        room = min(room, limit - (path.stat().st_size if path.exists() else 0))
+    if need > room:
+        raise NoSpaceError(path, None, f"no space for another demo: it needs about {need / 1e6:.1f} MB and "
+                                       f"{max(room, 0) / 1e6:.1f} MB are left (on the disk or under the process's "
+                                       f"file-size limit); the demos before it are kept")
 
 
 def demo_index(name: str) -> int | None:
@@ -447,6 +477,7 @@ class DemoWriter:
         name = f"demo_{self._next}"
         staging = f"{STAGING_PREFIX}{name}"
         data = self.file["data"]
+        check_space(self.path, demo_nbytes(demo))
         try:
             group = self.file.create_group(staging)
             write_demo(group, demo)
@@ -458,6 +489,8 @@ class DemoWriter:
             self.file.move(staging, f"data/{name}")
             data.attrs["total"] = int(data.attrs["total"]) + demo.num_steps
             self.file.flush()
+        except OSError:
+            raise  # the file cannot be written (full disk): touching it again only fails again
         except BaseException:
             if self.file.id.valid and staging in self.file:
                 del self.file[staging]
