@@ -3,6 +3,7 @@
     python -m momagen.search --task put_dishes_away [--level D0|D1|D2] [--num-demos N]
         [--max-attempts M] [--seed S] [--method NAME] [--backend NAME] [--config FILE]
         [--out DIR [--resume]] [--rerun] [--keep-failed [--video]] [--attempt I] [--list-methods]
+        [--executor local|ray [--ray-address auto|HOST:PORT]] [--workers N]
         [--obs [rgb,depth,seg,pointcloud] [--obs-cameras CAM ...] [--obs-size PX] [--obs-every K]
          [--obs-points N] [--obs-voxel M]]
 
@@ -25,6 +26,11 @@ settings: attempts in its ``stats.json`` are kept, a demo whose attempt is not t
 and the remaining attempts run as they would have, so the dataset and the stats' attempt log end
 exactly as an uninterrupted run's (a larger ``--num-demos`` or ``--max-attempts`` extends a run).
 With ``--rerun`` a resumed session records to the next free ``DIR/search.<k>.rrd``.
+
+``--workers N`` runs N attempts at a time on local processes, ``--executor ray`` on Ray actors
+(:mod:`momagen.executors`); this process still writes every file, in attempt order, so the dataset
+is the same with any executor and number of workers (``--rerun`` needs the default: one worker,
+in this process).
 """
 
 from __future__ import annotations
