@@ -33,11 +33,11 @@ bench: setup
 setup: system-deps $(STAMP)
 
 # The `learn` extra (robomimic 0.3.0 and torch, ~5.7 GB, from the package registry) for the tests of
-# momagen.learn; `make demo` does not need it.
+# momagen.learn, and the `ray` extra for the Ray executor's tests; `make demo` needs neither.
 learn: setup $(LEARN_STAMP)
 
 $(LEARN_STAMP): setup.cfg pyproject.toml
-	$(PY) -m pip install -q -e ".[dev,learn]"
+	$(PY) -m pip install -q -e ".[dev,learn,ray]"
 	touch $(LEARN_STAMP)
 
 # open3d needs libusb-1.0 at import time; a fresh Debian machine does not have it.
