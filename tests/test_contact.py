@@ -254,3 +254,7 @@ def test_held_objects_mismatch(backend):
     assert not ok and reason == "the left gripper holds nothing, expected 'cup'"
     idle = Phase("uncoordinated", {"left": None, "right": ArmSubtask("cup", None, 0, 1, "no_retract", False)})
     assert held_objects_ok(backend, idle)[0]
+    # An idle arm that should be carrying the cup to a later phase (which places it) is checked too.
+    ok, reason = held_objects_ok(backend, idle, [idle, _phase("cup")])
+    assert not ok and reason == "the idle left gripper holds nothing, expected 'cup' (carried to a later phase)"
+    assert held_objects_ok(backend, idle, [_phase(None)])[0]

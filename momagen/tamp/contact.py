@@ -39,7 +39,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -419,17 +419,24 @@ def retract(backend: SimBackend, kin: Kinematics, spec: RobotSpec, q_cmd: np.nda
 
 # ------------------------------------------------------------------ held objects
 
-def held_objects_ok(backend: SimBackend, phase: Any) -> tuple[bool, str]:
+def held_objects_ok(backend: SimBackend, phase: Any, later: Sequence[Any] = ()) -> tuple[bool, str]:
     """Does each active arm of ``phase`` hold exactly its ``attached_obj`` (None: nothing)?
 
     ``phase`` is a :class:`momagen.taskspec.task.Phase` or :class:`momagen.tamp.source.PhaseSegments`
-    (anything with ``arms: {side: obj with attached_obj, or None}``). Idle arms are not checked
-    (one may carry an object through a phase it does not act in). A mismatch is failure class
-    :data:`HELD_OBJECT_LOST`."""
+    (anything with ``arms: {side: obj with attached_obj, or None}``). An idle arm may carry an object
+    through a phase it does not act in: given the phases that follow (``later``), an idle arm must
+    hold the ``attached_obj`` of its next active phase when that names one (so that an object lost
+    while carried fails the phase it is lost in, not the phase that needs it); otherwise it is not
+    checked. A mismatch is failure class :data:`HELD_OBJECT_LOST`."""
     problems = []
     for side in SIDES:
         arm = phase.arms.get(side)
         if arm is None:
+            expected = next((p.arms[side].attached_obj for p in later if p.arms.get(side) is not None), None)
+            held = backend.held_object(side)
+            if expected is not None and held != expected:
+                what = f"'{held}'" if held is not None else "nothing"
+                problems.append(f"the idle {side} gripper holds {what}, expected {expected!r} (carried to a later phase)")
             continue
         held, expected = backend.held_object(side), arm.attached_obj
         if held != expected:

@@ -121,7 +121,7 @@ class Attempt:
                 self.tree.fail("task_not_satisfied", i, verdict.reason, len(cmd.steps))
             return verdict.ok
         phase = self.phases[i]
-        ok, reason = contact.held_objects_ok(cmd.backend, phase)
+        ok, reason = contact.held_objects_ok(cmd.backend, phase, self.phases[i + 1:])
         if not ok:
             self.tree.add(parent, "held_objects", {"phase": i}, "fail", reason, q=cmd.q_cmd)
             self.tree.fail("held_object_lost", i, reason, len(cmd.steps))
