@@ -4,7 +4,9 @@ argument parsing whose mistakes are user errors, and interruptions that wait for
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
+import math
 import signal
 import sys
 import textwrap
@@ -93,3 +95,51 @@ class Interrupts:
     def acknowledge(self) -> None:
         """The caller has stopped because of the signal: it is no longer raised again."""
         self.pending = False
+
+
+# ---------------------------------------------------------------- argument types (argparse ``type=``)
+SEED_LIMIT = 2**32
+"""Seeds and attempt indices lie in [0, 2**32): ``numpy.random.default_rng([seed, i])`` takes any
+non-negative integer, but the seed is stored as an int64 HDF5 attribute and the attempt index in
+four digits of file names and as a 32-bit word of the seed sequence."""
+
+
+def int_in(low: int, high: int | None = None, what: str = "an integer") -> Callable[[str], int]:
+    """An argparse type: an integer in [low, high) (no upper bound if ``high`` is None)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got '{text}'") from None
+        if value < low or (high is not None and value >= high):
+            bound = f"at least {low}" if high is None else f"in [{low}, {high})"
+            raise argparse.ArgumentTypeError(f"expected {what} {bound}, got {value}")
+        return value
+
+    return parse
+
+
+count = int_in(1, what="a count")
+"""A count: an integer >= 1 (demos, attempts, workers, strides)."""
+index = int_in(0, SEED_LIMIT, what="a seed or attempt index")
+"""A seed or an attempt index: an integer in [0, 2**32)."""
+
+
+def non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
+    return value
+
+
+# ---------------------------------------------------------------- child processes
+PR_SET_PDEATHSIG = 1  # prctl(2), Linux
+
+
+def die_with_parent() -> None:
+    """In a child process (``preexec_fn``, or first thing in a worker): receive SIGTERM when the
+    parent dies, however it dies (a SIGKILLed run leaves no workers behind)."""
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)

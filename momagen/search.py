@@ -51,10 +51,11 @@ from pathlib import Path
 import h5py
 from tqdm import tqdm
 
-from momagen.cli import EXIT_USER_ERROR, ArgumentParser, Interrupts, run
+from momagen.cli import EXIT_USER_ERROR, SEED_LIMIT, ArgumentParser, Interrupts, count, index, non_negative_float, run
 from momagen.errors import MomagenError, SpecError, UnknownNameError
 from momagen.executors.attempt import AttemptOutcome, AttemptRunner, RunSpec
 from momagen.executors.local import InProcessExecutor, ProcessPoolAttempts
+from momagen.executors.run_stats import RunStats, resume_point, write_stats
 from momagen.io.demos import (
     JSON_ATTRS,
     DatasetInfo,
@@ -68,7 +69,6 @@ from momagen.io.demos import (
 )
 from momagen.io.outdir import check_target, claim
 from momagen.io.replay import replay_demo
-from momagen.io.run_stats import RunStats, resume_point, write_stats
 from momagen.obs import CAMERAS, MODALITIES, VOXEL_M, RenderSettings, check_cameras, render_group
 from momagen.sim_backends import BackendConfig, available_backends
 from momagen.tamp import source
@@ -78,7 +78,6 @@ from momagen.tamp.generator import AttemptResult
 from momagen.tamp.methods import METHODS, Method, get_method
 from momagen.taskspec.levels import LEVELS
 from momagen.taskspec.task import TaskSpec, load_task
-from momagen.validation import SEED_LIMIT, check_generation_config, count, index, non_negative_float
 
 log = logging.getLogger("momagen.search")
 
@@ -236,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.backend not in available_backends():
         raise UnknownNameError("backend", args.backend, available_backends())
     method: Method = get_method(args.method)
-    config = check_generation_config(load_config(args.config), args.config)
+    config = load_config(args.config)
     try:
         backend_config = task.backend_config(**config.backend_overrides())
     except SpecError as exc:
@@ -348,7 +347,7 @@ def record(outcome: AttemptOutcome, stats: RunStats, writer: DemoWriter, failed_
            task: TaskSpec, obs_settings: RenderSettings | None, out: Path, args: argparse.Namespace,
            backend_config: BackendConfig) -> None:
     """Write what attempt ``outcome.index`` produced: its demo, its failed execution, then the stats
-    that mark it finished (in that order, see :mod:`momagen.io.run_stats`)."""
+    that mark it finished (in that order, see :mod:`momagen.executors.run_stats`)."""
     t0 = time.perf_counter()
     result, i = outcome.result, outcome.index
     if result.success and result.demo is not None:

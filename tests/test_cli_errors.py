@@ -1,4 +1,4 @@
-"""Bad input to every command (momagen.cli, momagen.validation): one error paragraph naming the
+"""Bad input to every command (momagen.cli, momagen.tamp.config): one error paragraph naming the
 argument, file or field and what was expected, exit 2, no traceback, and no --out folder made."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from pathlib import Path
 import h5py
 import pytest
 
+from momagen.cli import SEED_LIMIT
 from momagen.taskspec.task import load_task
-from momagen.validation import SEED_LIMIT
 
 SOURCE = load_task("pick_cup").source_demo
 SEARCH = ["momagen.search", "--task", "pick_cup", "--level", "D0"]

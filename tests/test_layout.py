@@ -24,7 +24,7 @@ LAYERS = {
     "io": 4,
     "tamp": 5,
     "authoring": 6, "evaluation": 6, "obs": 6, "export": 6, "learn": 6, "executors": 6,
-    "search": 7, "replay": 7, "lint": 7, "experiment": 7, "report": 7, "explain": 7, "render_obs": 7,
+    "search": 7, "replay": 7, "lint": 7, "experiment": 7, "report": 7, "explain": 7, "render_obs": 7, "merge": 7,
 }
 
 

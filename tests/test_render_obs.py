@@ -389,12 +389,12 @@ def test_an_interrupted_render_removes_the_kept_demo(generated: Path, tmp_path: 
         total = int(writer.file["data"].attrs["total"])
         monkeypatch.setattr(obs_dataset, "render_frames", interrupted)
         with pytest.raises(KeyboardInterrupt):
-            search_cli.render_kept(writer, writer.append(demo), demo, task, OBS_SETTINGS)
+            writer.append(demo, fill=search_cli.obs_filler(writer, demo, task, OBS_SETTINGS))
         assert list(writer.file["data"]) == ["demo_0"] and int(writer.file["data"].attrs["total"]) == total
     assert list_demos(path) == ["demo_0"]
     monkeypatch.setattr(obs_dataset, "render_frames", real)
     with DemoWriter(path, info, mode="a") as writer:
-        search_cli.render_kept(writer, writer.append(demo), demo, task, OBS_SETTINGS)
+        writer.append(demo, fill=search_cli.obs_filler(writer, demo, task, OBS_SETTINGS))
     assert list_demos(path) == ["demo_0", "demo_1"]
     with h5py.File(path) as f:  # the same demo rendered twice, in the search and after it
         assert int(f["data"].attrs["total"]) == 2 * total
@@ -405,8 +405,8 @@ def test_an_interrupted_render_removes_the_kept_demo(generated: Path, tmp_path: 
 @pytest.mark.parametrize(("flags", "expected"), [
     (["--obs", "rgb,nose"], "unknown observation 'nose'; valid observations are: depth, pointcloud, rgb, seg"),
     (["--obs", "--obs-cameras", "eyes", "nose"], "unknown camera 'nose'"),
-    (["--obs", "rgb", "--obs-size", "0"], "--obs-size must be at least 1, got 0"),
-    (["--obs", "pointcloud", "--obs-points", "0"], "--obs-points must be at least 1 with pointcloud, got 0"),
+    (["--obs", "rgb", "--obs-size", "0"], "argument --obs-size: expected a count at least 1, got 0"),
+    (["--obs", "pointcloud", "--obs-points", "0"], "argument --obs-points: expected a count at least 1, got 0"),
     (["--obs-size", "64"], "--obs-size needs --obs"),
 ])
 def test_bad_search_obs_options_fail_before_generating(tmp_path: Path, flags: list[str], expected: str) -> None:

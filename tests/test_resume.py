@@ -72,7 +72,10 @@ def test_killed_and_terminated_runs_resume_to_the_uninterrupted_run(tmp_path, wh
             run.send_signal(signum)
         _, err = run.communicate(timeout=300)
         if signum == signal.SIGTERM and run.returncode != 0:
-            assert run.returncode == 130, err[-3000:]  # a signal is never swallowed
+            # A signal is never swallowed: 130 from the run, or SIGTERM's own default action when it
+            # came before the handlers were installed or during interpreter shutdown after the run
+            # (Python restores the default handlers then; seen on a loaded machine).
+            assert run.returncode in (130, -signal.SIGTERM), err[-3000:]
         if (out / "dataset.hdf5").exists():
             with h5py.File(out / "dataset.hdf5", "r") as f:  # whole demos only, at any moment
                 assert all(k.startswith("demo_") for k in f["data"])

@@ -32,7 +32,6 @@ the parts' process seconds, ``attempt_log`` is sorted by attempt) plus ``complet
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import math
 import os
@@ -48,14 +47,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from momagen.cli import ArgumentParser
+from momagen.cli import ArgumentParser, die_with_parent, index
 from momagen.errors import MomagenError, UnknownNameError
 from momagen.io.outdir import claim
 from momagen.tamp.methods import METHODS
 from momagen.tamp.tree import COMPONENTS, FAILURES
 from momagen.taskspec.levels import LEVELS
 from momagen.taskspec.task import available_tasks
-from momagen.validation import index
 
 POLL_S = 0.1
 
@@ -200,14 +198,6 @@ def finished_stats(cell: Cell, root: Path) -> dict | None:
 
 
 # ------------------------------------------------------------------ running parts as local processes
-
-PR_SET_PDEATHSIG = 1
-
-
-def die_with_parent() -> None:
-    """In a child process (``preexec_fn``): receive SIGTERM when the parent dies, however it dies."""
-    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-
 
 def _launch(part: Part, root: Path, seed: int, command: Command) -> tuple[subprocess.Popen, IO[str]]:
     """Start one part's process, its output going to the part's log file (appended: a resumed part

@@ -24,7 +24,7 @@ _RUNNER: AttemptRunner | None = None  # the worker process's runner (one per pro
 
 
 def _init_worker(spec: RunSpec) -> None:
-    from momagen.evaluation.experiment import die_with_parent
+    from momagen.cli import die_with_parent
 
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)

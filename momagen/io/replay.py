@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from momagen.cli import ArgumentParser
+from momagen.cli import ArgumentParser, count, index
 from momagen.errors import SpecError
 from momagen.io.demos import Demo, load_demo, pose7, scene_from_data
 from momagen.io.video import SideBySideVideo
@@ -30,7 +30,6 @@ from momagen.sim_backends import BackendConfig, make_backend
 from momagen.sim_backends.base import GRASP_MODES
 from momagen.taskspec.predicates import make_checker
 from momagen.taskspec.task import TaskSpec, load_task
-from momagen.validation import count, index
 from momagen.world.scene import SceneSpec
 
 log = logging.getLogger(__name__)

@@ -130,4 +130,44 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
     if data.get("grasp_mode", "") not in ("", *GRASP_MODES):
         raise SpecError(where, "grasp_mode", f"must be one of {', '.join(GRASP_MODES)} (or empty: the task's), "
                                              f"got {data['grasp_mode']!r}")
-    return GenerationConfig(**data)
+    return _check_ranges(GenerationConfig(**data), path)
+
+
+# Per setting: (lowest, highest, whether the lowest itself is allowed). Every setting not listed is
+# only type-checked by load_config (booleans, strings) or is a non-negative number (load_config).
+CONFIG_RANGES: dict[str, tuple[float, float | None, bool]] = {
+    "max_nodes_per_attempt": (1, None, True),
+    "max_seconds_per_attempt": (0.0, None, False),
+    "base_candidates": (1, None, True),
+    "base_ik_top_k": (1, None, True),
+    "torso_candidates": (1, None, True),
+    "arm_ik_candidates": (1, None, True),
+    "contact_subsample": (0, None, True),
+    "visibility_threshold": (0.0, 1.0, True),
+    "plans_per_phase": (1, None, True),
+    "visibility_points": (1, None, True),
+    "base_plan_checks": (1, None, True),
+    "arm_plan_checks": (1, None, True),
+    "drive_speed": (0.0, 1.0, False),
+    "arm_speed": (0.0, 1.0, False),
+    "interpolation_step_m": (0.0, None, False),
+    "interpolation_step_rad": (0.0, None, False),
+    "route_cell_m": (0.0, None, False),
+    "route_hidden_weight": (0.0, None, True),
+    "nav_visibility_every": (1, None, True),
+    "contact_erp": (0.0, 1.0, False),
+    "solver_iterations": (1, None, True),
+}
+
+
+def _check_ranges(config: GenerationConfig, file: str | Path | None) -> GenerationConfig:
+    """``config`` if every budget, stride and fraction is in its range, else a :class:`SpecError`
+    naming ``file`` (or ``config`` for the defaults), the field and the range."""
+    for name, (low, high, low_ok) in CONFIG_RANGES.items():
+        value = getattr(config, name)
+        above = value >= low if low_ok else value > low
+        if not above or (high is not None and value > high):
+            lower = f"at least {low}" if low_ok else f"greater than {low}"
+            expected = lower if high is None else f"{lower} and at most {high}"
+            raise SpecError(file if file is not None else "config", name, f"must be {expected}, got {value!r}")
+    return config
