@@ -65,6 +65,7 @@ class RunStats:
     backend: str
     seed: int
     grasp_mode: str  # "physical" or "assisted": how the backend held objects while generating
+    renderer: str = ""  # what rendered the cameras (SimBackend.renderer): visibility is measured on its images
     attempts: int = 0
     successes: int = 0
     failures: Counter = field(default_factory=Counter)
@@ -93,7 +94,8 @@ class RunStats:
         total = time.perf_counter() - self.started
         vis = self.visibility_per_demo
         return {"task": self.task, "level": self.level, "method": self.method, "backend": self.backend,
-                "grasp_mode": self.grasp_mode, "seed": self.seed, "attempts": self.attempts, "successes": self.successes,
+                "renderer": self.renderer, "grasp_mode": self.grasp_mode, "seed": self.seed, "attempts": self.attempts,
+                "successes": self.successes,
                 "success_rate": self.successes / self.attempts if self.attempts else 0.0,
                 "visibility_nav": {"mean": float(np.mean(vis)) if vis else None, "per_demo": vis},
                 "failures": {k: self.failures.get(k, 0) for k in FAILURES},
@@ -197,7 +199,9 @@ def main() -> int:
     parser.add_argument("--max-attempts", type=int, default=None, help="default: 3 x num-demos")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--method", default="momagen")
-    parser.add_argument("--backend", default="pybullet")
+    parser.add_argument("--backend", default=None,
+                        help=f"simulator backend ({', '.join(available_backends())}; default: the config's backend:, "
+                             "else pybullet)")
     parser.add_argument("--config", type=Path, default=None, help="YAML of GenerationConfig settings")
     parser.add_argument("--out", type=Path, default=None, help="default outputs/<task>/<level>/<time>")
     parser.add_argument("--rerun", action="store_true", help="write DIR/search.rrd with every search node")
@@ -242,10 +246,10 @@ def main() -> int:
         check_cameras(task.robot, obs_settings.cameras)
     if args.level not in LEVELS:
         raise UnknownNameError("level", args.level, LEVELS)
-    if args.backend not in available_backends():
-        raise UnknownNameError("backend", args.backend, available_backends())
     method: Method = get_method(args.method)
     config = load_config(args.config)
+    config = replace(config, backend=config.backend_name(args.backend))  # the flag wins over the file
+    args.backend = config.backend
     out = args.out or Path("outputs") / task.name / args.level / datetime.now().strftime("%Y%m%d-%H%M%S")
     if out.exists() and any(out.iterdir()):
         raise MomagenError(f"output folder {out} already exists and is not empty; choose another --out or remove it")
@@ -277,8 +281,10 @@ def main() -> int:
     kin = Kinematics(task.robot)
     interrupted = False
     with make_backend(args.backend, task.robot, backend_config) as backend, \
-            DemoWriter(out / "dataset.hdf5", info) as writer, \
-            (DemoWriter(out / "failed.hdf5", info) if args.keep_failed else nullcontext()) as failed_writer:
+            DemoWriter(out / "dataset.hdf5", info.for_backend(backend)) as writer, \
+            (DemoWriter(out / "failed.hdf5", info.for_backend(backend)) if args.keep_failed else nullcontext()) \
+            as failed_writer:
+        stats.renderer = backend.renderer
         if obs_settings is not None:
             writer.file["data"].attrs["render_obs"] = obs_settings.record(task.pointcloud_crop)
             writer.file.flush()

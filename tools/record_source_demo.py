@@ -93,7 +93,7 @@ def record(task_name: str, seed: int, grasp_mode: str = "", script_path: Path | 
         demo = recorder.finish(annotation=annotation, success=success)
         info = DatasetInfo(task=task.name, robot=task.robot.name, backend="pybullet", backend_config=config.to_dict(),
                            control_hz=config.control_hz, task_path=os.path.relpath(task.path, REPO),
-                           method="scripted_operator", seed=seed, scene=scene_to_dict(task.scene))
+                           method="scripted_operator", seed=seed, scene=scene_to_dict(task.scene)).for_backend(backend)
         recording = task.source_demo.with_name(task.source_demo.stem + ".recording.hdf5")
         with DemoWriter(recording, info) as writer:
             writer.append(demo)

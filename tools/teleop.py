@@ -50,7 +50,7 @@ def main() -> int:
         pad = teleop.KeyboardTeleop(kin, backend.joint_positions(), backend.control_dt)
         info = DatasetInfo(task=task.name, robot=task.robot.name, backend="pybullet", backend_config=config.to_dict(),
                            control_hz=config.control_hz, task_path=os.path.relpath(task.path, REPO), method="teleop",
-                           scene=scene_to_dict(task.scene))
+                           scene=scene_to_dict(task.scene)).for_backend(backend)
         recorder: StepRecorder | None = None
         with DemoWriter(args.out, info, mode="a" if args.out.exists() else "w") as writer:
             while True:

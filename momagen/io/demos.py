@@ -3,7 +3,8 @@
 One layout serves the source demo of a task (``tasks/<name>/source_demo.hdf5``, one demo) and the
 generated datasets (many), so :mod:`momagen.io.replay` and :mod:`momagen.authoring.lint` read both::
 
-    /                                 attrs: format, task, task_path, robot, backend, backend_config (JSON),
+    /                                 attrs: format, task, task_path, robot, backend, renderer (what rendered
+                                             its cameras, ``SimBackend.renderer``; "" if unrecorded), backend_config (JSON),
                                              control_hz, level, method, seed (-1: none), source_demo,
                                              config (JSON), scene (JSON: the task's default scene, every body
                                              with kind, parameters and pose), annotation (JSON: the source
@@ -47,7 +48,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -307,6 +308,12 @@ class DatasetInfo:
     config: dict[str, Any] = field(default_factory=dict)  # the generation config
     scene: dict[str, Any] = field(default_factory=dict)  # the task's default scene (scene_to_dict)
     annotation: dict[str, Any] | None = None  # the source demo's annotation (annotation_from_phases)
+    renderer: str = ""  # what rendered the backend's cameras (SimBackend.renderer); images differ between renderers
+
+    def for_backend(self, backend: Any) -> DatasetInfo:
+        """This info naming the backend ``backend`` (a :class:`~momagen.sim_backends.SimBackend`) and
+        the renderer it uses."""
+        return replace(self, backend=backend.name, renderer=str(backend.renderer))
 
     def env_args(self) -> dict[str, Any]:
         """robomimic's ``env_args``: what is needed to rebuild the environment."""
@@ -317,7 +324,7 @@ class DatasetInfo:
 
     def attrs(self) -> dict[str, Any]:
         return {"format": FORMAT, "task": self.task, "task_path": self.task_path, "robot": self.robot,
-                "backend": self.backend, "grasp_mode": str(self.backend_config.get("grasp_mode", "")),
+                "backend": self.backend, "renderer": self.renderer, "grasp_mode": str(self.backend_config.get("grasp_mode", "")),
                 "backend_config": json.dumps(_jsonable(self.backend_config)),
                 "control_hz": float(self.control_hz), "level": self.level, "method": self.method,
                 "seed": int(self.seed), "source_demo": self.source_demo, "config": json.dumps(_jsonable(self.config)),

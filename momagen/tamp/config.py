@@ -7,14 +7,20 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from momagen.errors import SpecError, read_yaml
+from momagen.errors import SpecError, UnknownNameError, read_yaml
 from momagen.sim_backends.base import GRASP_MODES
+
+DEFAULT_BACKEND = "pybullet"
 
 
 @dataclass(frozen=True)
 class GenerationConfig:
     """Budgets and thresholds of one generation run. Times in s, distances in m, angles in rad."""
 
+    backend: str = ""
+    """Simulator backend to generate on (a name of :func:`momagen.sim_backends.available_backends`:
+    ``pybullet``, ``sapien``). Empty: ``pybullet``. ``--backend`` on the command line wins over it
+    (:meth:`backend_name`). Replays of the dataset then use this backend unless told otherwise."""
     max_nodes_per_attempt: int = 2000
     """Search nodes (sampled candidates of any kind) an attempt may expand before it times out."""
     max_seconds_per_attempt: float = 180.0
@@ -92,6 +98,17 @@ class GenerationConfig:
     used here: how an assisted grasp seats the object differs (the pan sits 13 mm higher in the
     hand with 100 than with 20), and the contact poses carry that over."""
 
+    def backend_name(self, cli: str | None = None) -> str:
+        """The backend to run: ``cli`` (the ``--backend`` flag) if given, else this config's
+        ``backend``, else ``pybullet``. An unregistered name is an :class:`UnknownNameError` listing
+        the registered ones."""
+        from momagen.sim_backends import available_backends
+
+        name = cli or self.backend or DEFAULT_BACKEND
+        if name not in available_backends():
+            raise UnknownNameError("backend", name, available_backends())
+        return name
+
     def backend_overrides(self) -> dict[str, Any]:
         """The BackendConfig settings this config fixes for generation."""
         out: dict[str, Any] = {"solver_iterations": self.solver_iterations, "contact_erp": self.contact_erp}
@@ -130,4 +147,10 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
     if data.get("grasp_mode", "") not in ("", *GRASP_MODES):
         raise SpecError(where, "grasp_mode", f"must be one of {', '.join(GRASP_MODES)} (or empty: the task's), "
                                              f"got {data['grasp_mode']!r}")
+    if data.get("backend", ""):
+        from momagen.sim_backends import available_backends
+
+        if data["backend"] not in available_backends():
+            raise SpecError(where, "backend", f"unknown backend '{data['backend']}'; valid backends are: "
+                                              f"{', '.join(available_backends())} (or empty: {DEFAULT_BACKEND})")
     return GenerationConfig(**data)
