@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from momagen.errors import SpecError
+from momagen.errors import SpecError, UnknownNameError
 from momagen.tamp.config import GenerationConfig, load_config
 from momagen.taskspec.task import load_task
 
@@ -24,6 +24,7 @@ def test_defaults_and_merge(tmp_path):
     ("arm_speed: -1\n", "arm_speed", "non-negative"),
     ("replay_check: 1\n", "replay_check", "expected a bool"),
     ("grasp_mode: magic\n", "grasp_mode", "must be one of physical, assisted"),
+    ("backend: mujoco\n", "backend", "valid backends are: pybullet, sapien"),
 ])
 def test_bad_config_names_the_field(tmp_path, text, field, words):
     path = tmp_path / "gen.yaml"
@@ -43,3 +44,14 @@ def test_grasp_mode_is_the_tasks_unless_the_config_says_otherwise():
     assert load_task("put_dishes_away").backend_config(**GenerationConfig().backend_overrides()).grasp_mode == "assisted"
     forced = GenerationConfig(grasp_mode="assisted").backend_overrides()
     assert load_task("pick_cup").backend_config(**forced).grasp_mode == "assisted"
+
+
+def test_backend_comes_from_the_flag_then_the_config_then_pybullet(tmp_path):
+    assert load_config(None).backend_name() == "pybullet"
+    path = tmp_path / "gen.yaml"
+    path.write_text("backend: sapien\n")
+    cfg = load_config(path)
+    assert cfg.backend_name() == "sapien" and cfg.backend_name(None) == "sapien"
+    assert cfg.backend_name("pybullet") == "pybullet"
+    with pytest.raises(UnknownNameError, match="valid backends are: pybullet, sapien"):
+        cfg.backend_name("mujoco")

@@ -15,10 +15,11 @@ import pytest
 
 from momagen.io.demos import list_demos, load_demo
 from momagen.io.replay import backend_config_for, replay_demo
+from momagen.sim_backends import SapienBackend
 from momagen.taskspec.task import load_task
 
 SEARCH = [sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D0"]
-STATS_KEYS = {"task", "level", "method", "backend", "seed", "attempts", "successes", "success_rate", "visibility_nav",
+STATS_KEYS = {"task", "level", "method", "backend", "renderer", "seed", "attempts", "successes", "success_rate", "visibility_nav",
               "failures", "time"}
 
 
@@ -57,6 +58,33 @@ def test_generated_demos_replay_to_success(small_run):
     for i in range(len(list_demos(small_run / "dataset.hdf5"))):
         result = replay_demo(load_demo(small_run / "dataset.hdf5", i), task)
         assert result.success, result.reason
+
+
+def test_generation_on_sapien_names_its_backend_and_renderer(tmp_path):
+    """A ``backend: sapien`` config generates on SAPIEN: the dataset and stats name the backend and its
+    renderer, and a replay without ``--backend`` runs on SAPIEN again and succeeds."""
+    config = tmp_path / "gen.yaml"
+    config.write_text("backend: sapien\n")
+    out = tmp_path / "sapien"
+    proc = run_search("--num-demos", "1", "--max-attempts", "1", "--seed", "0", "--config", str(config),
+                      "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["successes"] == 1, stats["attempt_log"]
+    assert (stats["backend"], stats["renderer"]) == ("sapien", SapienBackend.renderer)
+    with h5py.File(out / "dataset.hdf5", "r") as f:
+        for attrs in (f.attrs, f["data"].attrs):
+            assert (attrs["backend"], attrs["renderer"]) == ("sapien", SapienBackend.renderer)
+        assert json.loads(f.attrs["config"])["backend"] == "sapien"
+    result = replay_demo(load_demo(out / "dataset.hdf5", 0), load_task("pick_cup"))
+    assert result.backend == "sapien" and result.success, result.reason
+
+
+def test_the_backend_flag_wins_over_the_config(tmp_path):
+    config = tmp_path / "gen.yaml"
+    config.write_text("backend: sapien\n")
+    proc = run_search("--config", str(config), "--backend", "mujoco", "--out", str(tmp_path / "x"))
+    assert proc.returncode == 2 and "unknown backend 'mujoco'" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_an_attempt_reruns_alone_identically(small_run, tmp_path):

@@ -39,12 +39,14 @@ log = logging.getLogger(__name__)
 class ReplayResult:
     """Outcome of an open-loop replay.
 
+    ``backend`` is the backend it ran on (by default the one the file was made with).
     ``final_object_poses`` holds each recorded object's pose (7: position m, quaternion xyzw) after
     the last action; ``max_deviation_m`` is the largest distance between a replayed and the recorded
     object position over all steps (NaN if the demo recorded no objects), at ``deviation_step``."""
 
     task: str
     demo: str
+    backend: str
     success: bool
     reason: str
     steps: int
@@ -59,7 +61,7 @@ class ReplayResult:
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary (what the CLI prints)."""
-        return {"task": self.task, "demo": self.demo, "success": self.success, "reason": self.reason,
+        return {"task": self.task, "demo": self.demo, "backend": self.backend, "success": self.success, "reason": self.reason,
                 "steps": self.steps, "first_success_step": self.first_success_step,
                 "final_object_poses": {n: [round(float(v), 5) for v in p] for n, p in self.final_object_poses.items()},
                 "max_deviation_m": None if np.isnan(self.max_deviation_m) else round(self.max_deviation_m, 5),
@@ -98,7 +100,8 @@ def backend_config_for(demo: Demo) -> BackendConfig:
 
 def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, video: str | Path | None = None,
                 config: BackendConfig | None = None, frame_every: int = 2) -> ReplayResult:
-    """Replay ``demo`` open loop in a new backend and evaluate ``task``'s success predicate."""
+    """Replay ``demo`` open loop in a new backend (``backend_name``, default the one the file was made
+    with, its ``backend`` attribute) and evaluate ``task``'s success predicate."""
     t0 = time.perf_counter()
     backend_name = backend_name or str(demo.attrs.get("backend") or "pybullet")
     made_with = backend_config_for(demo)
@@ -143,7 +146,7 @@ def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, vid
         final_q = backend.joint_positions()
         final_poses = {n: pose7(backend.object_pose(n)) for n in names}
     dust = checker.dust_state
-    return ReplayResult(task=task.name, demo=demo.name, success=checker.success(), reason=checker.reason(),
+    return ReplayResult(task=task.name, demo=demo.name, backend=backend_name, success=checker.success(), reason=checker.reason(),
                         steps=demo.num_steps, first_success_step=checker.first_success_step, final_q=final_q,
                         final_object_poses=final_poses, max_deviation_m=float(worst), deviation_step=worst_step,
                         dust=dust.to_dict() if dust is not None else None,
