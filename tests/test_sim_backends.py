@@ -188,6 +188,9 @@ def test_object_pose_round_trips_the_body_frame(sim, scene):
 
 
 def test_base_and_joints_respect_velocity_limits(sim, spec):
+    """Far targets are approached at the velocity limits, not beyond them. SAPIEN's implicit drives
+    once moved the base at 0.53 of its limit (0.316 of 0.6 m/s), so replays of PyBullet demos lagged
+    0.24 m behind while driving."""
     q = sim.joint_positions()
     target = q.copy()
     target[spec.group_indices("base")] = (1.0, 0.5, 3.0)
@@ -200,7 +203,8 @@ def test_base_and_joints_respect_velocity_limits(sim, spec):
     # The clamp is on the motor's velocity target; the solver lets coupled joints overshoot it by a few %.
     over = np.flatnonzero(peak > limits * 1.05)
     assert not over.size, [(spec.joint_names[i], peak[i]) for i in over]
-    assert peak[spec.group_indices("base")[0]] > 0.5 * limits[spec.group_indices("base")[0]]
+    base = spec.group_indices("base")
+    assert np.all(peak[base] > 0.95 * limits[base]), (peak[base], limits[base])
 
 
 def test_generation_backend_tracks_a_reach_that_moves_torso_and_arm_together(name, spec, scene):
@@ -345,14 +349,10 @@ def test_a_save_never_changes_the_run(name, spec, scene, kin, grasp_mode):
 
 
 @pytest.mark.parametrize("grasp_mode", GRASP_MODES)
-def test_restore_returns_the_saved_state_and_repeats_the_run(request, name, spec, scene, kin, grasp_mode):
+def test_restore_returns_the_saved_state_and_repeats_the_run(name, spec, scene, kin, grasp_mode):
     """Joint and body states come back exactly; the run after a restore repeats bit for bit where
     the backend says so (``exact_restore``), else it repeats the grasp and lift to within 5 mm
     (PyBullet: 2.9 mm at most, in the assisted grasp's lift)."""
-    if (name, grasp_mode) == ("sapien", "assisted"):
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            "after the cup was lifted on the assisted-grasp drive, a run restored from before the grasp "
-            "differs by 0.6 mm from the step that re-creates the drive (PhysX joint state outside pack())")))
     with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
         sim.load_scene(scene)
         actions = _grasp_and_lift(sim, spec, kin)
@@ -372,6 +372,7 @@ def test_restore_returns_the_saved_state_and_repeats_the_run(request, name, spec
         again = _trajectory(sim, actions)
         assert same(first, again) and sim.held_object("left") == "cup"
 
+
         sim.restore_state(start)
         _trajectory(sim, actions[:30])
         middle = sim.save_state()  # squeezing the cup
@@ -386,6 +387,27 @@ def test_restore_returns_the_saved_state_and_repeats_the_run(request, name, spec
         sim.load_scene(scene)
         with pytest.raises(MomagenError, match="before the last load_scene"):
             sim.restore_state(start)
+
+
+@pytest.mark.parametrize("grasp_mode", GRASP_MODES)
+def test_an_exact_restore_repeats_the_run_from_any_save_point(request, name, spec, scene, kin, grasp_mode):
+    """Where restores are exact, a state saved while the hand still approaches the cup (step 5 of
+    the grasp and lift) repeats the rest of the run bit for bit."""
+    if name == "sapien":
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            "a run restored from before the fingers touch the cup is 0.7 mm (physical) and 0.7 mm (assisted) "
+            "off once they do; from step 0 or once the cup is squeezed (step 20 on) it repeats. Not traced; "
+            "presumably contact state PhysX builds at first touch that pack() does not hold")))
+    with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
+        if not sim.exact_restore:
+            pytest.skip(f"{name} restores only approximately (exact_restore False)")
+        sim.load_scene(scene)
+        actions = _grasp_and_lift(sim, spec, kin)
+        _trajectory(sim, actions[:5])
+        before = sim.save_state()
+        rest = _trajectory(sim, actions[5:])
+        sim.restore_state(before)
+        assert all(np.array_equal(a, b) for a, b in zip(rest, _trajectory(sim, actions[5:])))
 
 
 def test_state_saver_restores_the_world(sim):

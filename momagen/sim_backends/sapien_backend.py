@@ -8,13 +8,19 @@ renderer needs a Vulkan device, and Debian 12's lavapipe is too old for it ("fai
 rendering device", SAPIEN 3.0.3). Body ids (segmentation, ray hits) are the mirror's: robot 0,
 scene bodies 1..N in scene order, as in the PyBullet backend.
 
-Joint control. Each controlled joint has a PhysX drive with stiffness ``D * joint_gain_per_s``,
-damping ``D`` and force limit the URDF effort (the gripper's ``max_force`` for fingers), and the
-URDF velocity limit as PhysX's joint velocity limit. The drive's force is then
-``D * (gain * (target - q) - qd)``: it asks for the velocity ``gain * (target - q)``, like PyBullet's
-position motor, with ``D = effort / (0.05 * velocity limit)`` so that it saturates at the effort
-when the velocity error exceeds 5 % of the limit. PhysX drives are implicit, so no gain is too
-stiff. A finger blocked by an object short of its target saturates at ``max_force``: that is the
+Joint control. Each controlled joint has a PhysX drive whose force is
+``D * (gain * (target - q) - qd)``, with ``q`` at the start of the physics step and ``qd`` the new
+velocity: it asks for the velocity ``gain * (target - q)``, like PyBullet's position motor, with
+``D = effort / (0.05 * velocity limit)`` so that it saturates at the effort (the URDF's; the
+gripper's ``max_force`` for fingers) when the velocity error exceeds 5 % of the limit; the URDF
+velocity limit is PhysX's joint velocity limit too. PhysX drives are implicit: their force is
+``K * (target - q') - C * qd`` with the position ``q' = q + qd * dt`` at the end of the step, so
+the drive gets stiffness ``K = D * gain`` and damping ``C = D * (1 - gain * dt)``
+(``joint_gain_per_s <= physics_hz`` keeps it >= 0). With ``C = D``, as first written, a joint
+tracked with the lower bandwidth ``gain / (1 + gain * dt)`` and moved at most at
+``1 / (1 + gain * dt)`` of its velocity limit: 0.6 at 40/s and 60 Hz; measured 0.316 m/s of the
+base's 0.6 (PyBullet 0.60), so the base lagged 0.24 m behind the recorded one while replaying
+tidy_table's source demo. A finger blocked by an object short of its target saturates at ``max_force``: that is the
 squeeze, with no switching (PyBullet needs an explicit torque because its iterative motor only
 reaches ~7 N). The two fingers of a closing gripper are kept symmetric by shifting drive force
 from one to the other (:meth:`SapienBackend._centre_fingers`), in place of PyBullet's gear
@@ -42,8 +48,9 @@ Differences from the PyBullet backend that PhysX imposes (measured in ``demo_roo
 Save and restore: ``PhysxCpuSystem.pack()`` is exact, provided every branch resumes from the
 unpacked blob, so :meth:`save_state` unpacks right after packing (as PyBullet's save rebuilds its
 contact caches). Assisted-grasp drives are not part of the blob and are rebuilt on both branches.
-Not matched: once an assisted grasp has lifted the cup, a run restored from before the grasp is
-0.6 mm off from the step that re-creates the drive (the physical-grasp run repeats bit for bit).
+Not matched (``tests/test_sim_backends.py``): a run restored from a state saved while the hand
+still approaches the cup (5 steps before the fingers touch it) is 0.7 mm off once they touch, in
+both grasp modes; restored from a state saved once the cup is squeezed, it repeats bit for bit.
 """
 
 from __future__ import annotations
@@ -185,8 +192,9 @@ class SapienBackend(SimBackend):
                 continue
             urdf = spec.joints[joint.name]
             force = spec.gripper.max_force if joint.name in fingers else urdf.effort
-            damping = force / (_SATURATION_SHARE * urdf.velocity)
-            joint.set_drive_properties(damping * cfg.joint_gain_per_s, damping, force, "force")
+            damping = force / (_SATURATION_SHARE * urdf.velocity)  # D of the module docstring
+            gain = cfg.joint_gain_per_s
+            joint.set_drive_properties(damping * gain, damping * (1.0 - gain / cfg.physics_hz), force, "force")
             joint.set_max_velocity(urdf.velocity)
         self._finger_links = {side: [self._links[link] for link in arm.finger_links] for side, arm in spec.arms.items()}
         self._finger_pos = {side: [spec.joint_names.index(j) for j in arm.gripper_joints]
