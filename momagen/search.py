@@ -70,7 +70,7 @@ from momagen.io.demos import (
 from momagen.io.outdir import check_target, claim
 from momagen.io.replay import replay_demo
 from momagen.obs import CAMERAS, MODALITIES, VOXEL_M, RenderSettings, check_cameras, render_group
-from momagen.sim_backends import BackendConfig, available_backends
+from momagen.sim_backends import BackendConfig, available_backends, backend_class
 from momagen.tamp import source
 from momagen.tamp.config import GenerationConfig, load_config
 from momagen.tamp.constraints import CONSTRAINTS
@@ -130,7 +130,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Argum
     parser.add_argument("--max-attempts", type=count, default=None, help="default: 3 x num-demos")
     parser.add_argument("--seed", type=index, default=0, help=f"in [0, {SEED_LIMIT})")
     parser.add_argument("--method", default="momagen")
-    parser.add_argument("--backend", default="pybullet")
+    parser.add_argument("--backend", default=None,
+                        help=f"simulator backend ({', '.join(available_backends())}; default: the config's backend:, "
+                             "else pybullet)")
     parser.add_argument("--config", type=Path, default=None, help="YAML of GenerationConfig settings")
     parser.add_argument("--out", type=Path, default=None, help="default outputs/<task>/<level>/<time>")
     parser.add_argument("--resume", action="store_true",
@@ -232,10 +234,10 @@ def main(argv: list[str] | None = None) -> int:
         check_cameras(task.robot, obs_settings.cameras)
     if args.level not in LEVELS:
         raise UnknownNameError("level", args.level, LEVELS)
-    if args.backend not in available_backends():
-        raise UnknownNameError("backend", args.backend, available_backends())
     method: Method = get_method(args.method)
     config = load_config(args.config)
+    config = replace(config, backend=config.backend_name(args.backend))  # the flag wins over the file
+    args.backend = config.backend
     try:
         backend_config = task.backend_config(**config.backend_overrides())
     except SpecError as exc:
@@ -249,11 +251,12 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path("outputs") / task.name / args.level / datetime.now().strftime("%Y%m%d-%H%M%S")
     check_target(out)
     info = DatasetInfo(task=task.name, robot=task.robot.name, backend=args.backend,
-                       backend_config=backend_config.to_dict(), control_hz=backend_config.control_hz,
+                       renderer=backend_class(args.backend).renderer, backend_config=backend_config.to_dict(), control_hz=backend_config.control_hz,
                        task_path=str(task.path), level=args.level, method=method.name, seed=args.seed,
                        source_demo=str(task.source_demo), config=config.to_dict(), scene=scene_to_dict(task.scene))
     interrupts = Interrupts().install()
-    stats = RunStats(task.name, args.level, method.name, args.backend, args.seed, backend_config.grasp_mode)
+    stats = RunStats(task.name, args.level, method.name, args.backend, args.seed, backend_config.grasp_mode,
+                     renderer=info.renderer)
     first = args.attempt if args.attempt is not None else args.first_attempt
     interrupted = False
     source_demo = load_demo(task.source_demo)  # checked here, before anything is created

@@ -36,6 +36,7 @@ class RunStats:
     backend: str
     seed: int
     grasp_mode: str  # "physical" or "assisted": how the backend held objects while generating
+    renderer: str = ""  # what rendered the cameras (SimBackend.renderer): visibility is measured on its images
     attempts: int = 0
     successes: int = 0
     failures: Counter = field(default_factory=Counter)
@@ -78,6 +79,7 @@ class RunStats:
         if self.failures.get(WORKER_LOST):
             failures[WORKER_LOST] = self.failures[WORKER_LOST]
         return {"task": self.task, "level": self.level, "method": self.method, "backend": self.backend,
+                "renderer": self.renderer,
                 "grasp_mode": self.grasp_mode, "seed": self.seed, "attempts": self.attempts, "successes": self.successes,
                 "success_rate": self.successes / self.attempts if self.attempts else 0.0,
                 "visibility_nav": {"mean": float(np.mean(vis)) if vis else None, "per_demo": vis},

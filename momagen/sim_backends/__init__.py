@@ -42,6 +42,13 @@ def available_backends() -> list[str]:
     return sorted(_BACKENDS)
 
 
+def backend_class(name: str) -> type[SimBackend]:
+    """The class registered as ``name`` (its ``renderer`` and ``exact_restore`` without building one)."""
+    if name not in _BACKENDS:
+        raise UnknownNameError("backend", name, _BACKENDS)
+    return _BACKENDS[name]
+
+
 def make_backend(name: str, robot: RobotSpec, config: BackendConfig | None = None) -> SimBackend:
     """A new backend ``name`` for ``robot``; call ``load_scene`` on it next."""
     if name not in _BACKENDS:
