@@ -251,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path("outputs") / task.name / args.level / datetime.now().strftime("%Y%m%d-%H%M%S")
     check_target(out)
     info = DatasetInfo(task=task.name, robot=task.robot.name, backend=args.backend,
-                       renderer=backend_class(args.backend).renderer, backend_config=backend_config.to_dict(), control_hz=backend_config.control_hz,
+                       renderer=backend_class(args.backend).renderer, backend_config=backend_config.to_dict(),
+                       control_hz=backend_config.control_hz,
                        task_path=str(task.path), level=args.level, method=method.name, seed=args.seed,
                        source_demo=str(task.source_demo), config=config.to_dict(), scene=scene_to_dict(task.scene))
     interrupts = Interrupts().install()
