@@ -116,7 +116,8 @@ def test_grid_writes_merged_stats_datasets_and_results(grid, tmp_path_factory):
     for method in GRID_METHODS:
         folder = root / "pick_cup" / "D0" / method
         stats = json.loads((folder / "stats.json").read_text())
-        assert stats["complete"] and stats["renderer"] == "pybullet_tiny" and stats["attempts"] == GRID_ATTEMPTS and stats["requested_attempts"] == GRID_ATTEMPTS
+        assert stats["complete"] and stats["renderer"] == "pybullet_tiny"
+        assert stats["attempts"] == GRID_ATTEMPTS and stats["requested_attempts"] == GRID_ATTEMPTS
         assert [a["attempt"] for a in stats["attempt_log"]] == [0, 1]
         assert len(stats["parts"]) == 2 and all((folder / p["folder"] / "dataset.hdf5").is_file() for p in stats["parts"])
         assert json.loads((results / f"pick_cup_D0_{method}.json").read_text()) == stats

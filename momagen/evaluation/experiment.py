@@ -159,7 +159,8 @@ def merge_stats(parts: Sequence[dict]) -> dict:
     if len(modes) > 1:
         raise ValueError(f"the parts of one cell were made with different grasp modes: {sorted(map(str, modes))}")
     return {"task": first["task"], "level": first["level"], "method": first["method"], "backend": first.get("backend"),
-            "renderer": first.get("renderer"), "grasp_mode": first.get("grasp_mode"), "seed": first["seed"], "attempts": attempts, "successes": successes,
+            "renderer": first.get("renderer"), "grasp_mode": first.get("grasp_mode"), "seed": first["seed"],
+            "attempts": attempts, "successes": successes,
             "success_rate": successes / attempts if attempts else 0.0,
             "visibility_nav": {"mean": _mean(per_demo), "per_demo": per_demo},
             "failures": dict(failures),
