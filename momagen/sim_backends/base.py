@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Iterator
+from collections.abc import Container, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar
@@ -501,6 +501,43 @@ class SimBackend(abc.ABC):
         if q.shape != (n,) or not np.all(np.isfinite(q)):
             raise ActionError(f"q must be {n} finite values in robot.joint_names order, got shape {q.shape}")
         return q
+
+    # ---------------------------------------------------------------- actions -> joint targets
+    def _prepare_action_map(self) -> None:
+        """Index maps from the action vector to the joint-target vector, built once (a backend
+        extends it with what its own stepping needs)."""
+        spec = self.robot
+        self._joint_slots: list[tuple[slice, np.ndarray]] = []
+        self._gripper_slots: list[tuple[int, str, np.ndarray]] = []
+        slices = spec.action_slices()
+        for group, _ in spec.action_layout:
+            idx = spec.group_indices(group)
+            if group.endswith("gripper"):
+                side = next(s for s, a in spec.arms.items() if a.gripper_joints == spec.joint_groups[group])
+                self._gripper_slots.append((slices[group].start, side, idx))
+            else:
+                self._joint_slots.append((slices[group], idx))
+        self._lower, self._upper = spec.limits()
+        self._wrap = np.array([spec.joints[j].kind in ("revolute", "continuous") and j in spec.joint_groups["base"]
+                               for j in spec.joint_names])
+        self._targets = np.zeros(len(spec.joint_names))
+
+    def _targets_of(self, a: np.ndarray, gripping: Container[str]) -> np.ndarray:
+        """The joint targets of the checked action ``a`` (the gripper commands are kept in
+        ``self._gripper_cmd``): joints within their limits, the base heading the equivalent closest
+        to the previous target, the fingers at their command's target, except those of a side in
+        ``gripping`` that is commanded closed (an assisted grip holds its fingers where they closed)."""
+        targets = self._targets.copy()
+        for sl, idx in self._joint_slots:
+            targets[idx] = a[sl]
+        prev = self._targets[self._wrap]
+        targets[self._wrap] = prev + (targets[self._wrap] - prev + math.pi) % (2 * math.pi) - math.pi
+        np.clip(targets, self._lower, self._upper, out=targets)
+        for i, side, idx in self._gripper_slots:
+            self._gripper_cmd[side] = min(1.0, max(-1.0, float(a[i])))
+            held = side in gripping and a[i] > 0.0
+            targets[idx] = self._targets[idx] if held else self.finger_target(a[i])
+        return targets
 
     def finger_target(self, command: float) -> float:
         """Per-finger joint target (m) of a gripper command in [-1, 1] (-1 open, +1 closed)."""

@@ -56,7 +56,6 @@ both grasp modes; restored from a state saved once the cup is squeezed, it repea
 from __future__ import annotations
 
 import itertools
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -202,23 +201,10 @@ class SapienBackend(SimBackend):
 
     # ---------------------------------------------------------------- stepping
     def _prepare_action_map(self) -> None:
-        """Index maps from the action vector to the joint-target vector, built once."""
+        """:meth:`SimBackend._prepare_action_map`, and the largest target step per physics step."""
+        super()._prepare_action_map()
         spec = self.robot
-        self._joint_slots: list[tuple[slice, np.ndarray]] = []
-        self._gripper_slots: list[tuple[int, str, np.ndarray]] = []
-        slices = spec.action_slices()
-        for group, _ in spec.action_layout:
-            idx = spec.group_indices(group)
-            if group.endswith("gripper"):
-                side = next(s for s, a in spec.arms.items() if a.gripper_joints == spec.joint_groups[group])
-                self._gripper_slots.append((slices[group].start, side, idx))
-            else:
-                self._joint_slots.append((slices[group], idx))
-        self._lower, self._upper = spec.limits()
         self._max_step = spec.velocity_limits() / self.config.joint_gain_per_s
-        self._wrap = np.array([spec.joints[j].kind in ("revolute", "continuous") and j in spec.joint_groups["base"]
-                               for j in spec.joint_names])
-        self._targets = np.zeros(len(spec.joint_names))
         self._gripper_cmd = {side: -1.0 for side in spec.arms}
         g = spec.gripper
         self._close_sign = 1.0 if g.open >= g.closed else -1.0  # +1 when opening increases a finger joint
@@ -230,19 +216,8 @@ class SapienBackend(SimBackend):
     def step(self, action: np.ndarray) -> None:
         a = self.check_action(action)
         self.scene  # noqa: B018 - raises if no scene is loaded
-        targets = self._targets.copy()
-        for sl, idx in self._joint_slots:
-            targets[idx] = a[sl]
-        # A base yaw target is a heading: take the equivalent closest to the previous target.
-        prev = self._targets[self._wrap]
-        targets[self._wrap] = prev + (targets[self._wrap] - prev + math.pi) % (2 * math.pi) - math.pi
-        np.clip(targets, self._lower, self._upper, out=targets)
-        for i, side, idx in self._gripper_slots:
-            self._gripper_cmd[side] = min(1.0, max(-1.0, float(a[i])))
-            # An assisted grip holds its fingers where they closed on the object (see _attach).
-            held = side in self._grips and a[i] > 0.0 and self.config.assisted_hold_fingers
-            targets[idx] = self._targets[idx] if held else self.finger_target(a[i])
-        self._targets = targets
+        # An assisted grip holds its fingers where they closed on the object (see _attach).
+        self._targets = self._targets_of(a, self._grips if self.config.assisted_hold_fingers else ())
         if self.config.grasp_mode == "assisted":
             for side in [s for s in self._grips if self._gripper_cmd[s] <= 0.0]:
                 self._release(side)
