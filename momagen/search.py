@@ -29,8 +29,8 @@ With ``--rerun`` a resumed session records to the next free ``DIR/search.<k>.rrd
 
 ``--workers N`` runs N attempts at a time on local processes, ``--executor ray`` on Ray actors
 (:mod:`momagen.executors`); this process still writes every file, in attempt order, so the dataset
-is the same with any executor and number of workers (``--rerun`` needs the default: one worker,
-in this process).
+is the same with any executor and number of workers, and so is ``search.rrd``: each attempt logs
+its search where it runs and this process replays the logs into the recording in attempt order.
 """
 
 from __future__ import annotations
@@ -223,8 +223,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--resume needs --out (the folder of the run to continue)")
     if args.ray_address is not None and args.executor != "ray":
         parser.error("--ray-address needs --executor ray")
-    if args.rerun and (args.executor != "local" or args.workers > 1):
-        parser.error("--rerun records the search in this process: use it with --executor local --workers 1")
     task = load_task(args.task)
     obs_settings = None
     if args.obs is not None:
@@ -294,7 +292,6 @@ def main(argv: list[str] | None = None) -> int:
 
             recorder = Recorder(next_recording(out), app_id=f"momagen_{task.name}")
             stack.callback(recorder.close)
-            executor.runner.recorder = recorder  # --rerun runs in this process (checked above)
         if obs_settings is not None:
             with writing(dataset):
                 writer.file["data"].attrs["render_obs"] = obs_settings.record(task.pointcloud_crop)
@@ -308,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
             for outcome in outcomes:
                 interrupts.check()
                 with interrupts.deferred():
+                    if recorder is not None and outcome.recording is not None:
+                        outcome.recording.replay(recorder)  # before the stats mark the attempt finished
                     record(outcome, stats, writer, failed_writer, task, obs_settings, out, args, backend_config)
                 if outcome.result.success:
                     bar.update(1)
@@ -338,13 +337,13 @@ def make_executor(args: argparse.Namespace, task: TaskSpec, method: str, config:
     if args.executor == "ray":
         from momagen.executors.ray_executor import RayAttempts
 
-        return RayAttempts(RunSpec.of(task, args.level, method, args.backend, args.seed, config, args.keep_failed),
-                           args.workers, args.ray_address)
+        return RayAttempts(RunSpec.of(task, args.level, method, args.backend, args.seed, config, args.keep_failed,
+                                      args.rerun), args.workers, args.ray_address)
     if args.workers > 1:
         return ProcessPoolAttempts(RunSpec.of(task, args.level, method, args.backend, args.seed, config,
-                                              args.keep_failed), args.workers)
+                                              args.keep_failed, args.rerun), args.workers)
     return InProcessExecutor(AttemptRunner(task, args.level, method, args.backend, args.seed, config,
-                                           args.keep_failed, source_demo=source_demo, phases=phases))
+                                           args.keep_failed, args.rerun, source_demo=source_demo, phases=phases))
 
 
 def record(outcome: AttemptOutcome, stats: RunStats, writer: DemoWriter, failed_writer: DemoWriter | None,

@@ -20,16 +20,19 @@ from momagen.tamp.tree import tally_text
 ATTEMPTS = (17, 18, 19)
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("search_log") / "run"
+def recorded_run(out, *extra):
     proc = subprocess.run([sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D2", "--seed", "0",
                            "--first-attempt", str(ATTEMPTS[0]), "--max-attempts", str(len(ATTEMPTS)),
-                           "--num-demos", str(len(ATTEMPTS)), "--rerun", "--out", str(out)],
+                           "--num-demos", str(len(ATTEMPTS)), "--rerun", "--out", str(out), *extra],
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
     stats = json.loads((out / "stats.json").read_text())
     return out, stats, read_rows(out / "search.rrd")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return recorded_run(tmp_path_factory.mktemp("search_log") / "run")
 
 
 def attempt_rows(rows: list[Row], k: int) -> list[Row]:
@@ -171,3 +174,15 @@ def test_explain_prints_the_same_summary(run):
     bad = subprocess.run([sys.executable, "-m", "momagen.explain", str(out), "--attempt", "99"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "attempt 99 is not in" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_two_worker_processes_record_the_same_search(run, tmp_path):
+    # Each worker logs its attempts where it runs them; the writer replays the logs in attempt order.
+    out, _, rows = run
+    out2, _, rows2 = recorded_run(tmp_path / "two_workers", "--workers", "2")
+
+    def content(rs):  # everything but the recording's start time
+        return sorted((r.entity, sorted(r.times.items()), repr(sorted(r.values.items())))
+                      for r in rs if r.entity != "/__properties")
+    assert content(rows2) == content(rows)
+    assert sorted(blueprint_views(out2 / "search.rrd")) == sorted(blueprint_views(out / "search.rrd"))

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from momagen.io.demos import Demo, StepRecorder, load_demo, scene_from_data
+from momagen.io.rerun_log import RecordingBuffer
 from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import SimBackend, make_backend
 from momagen.tamp import source, visibility
@@ -43,22 +44,25 @@ class RunSpec:
     seed: int
     config: dict[str, Any]
     keep_failed: bool = False
+    rerun: bool = False
 
     @classmethod
     def of(cls, task: TaskSpec, level: str, method: str, backend: str, seed: int, config: GenerationConfig,
-           keep_failed: bool) -> RunSpec:
-        return cls(str(task.path), level, method, backend, seed, asdict(config), keep_failed)
+           keep_failed: bool, rerun: bool = False) -> RunSpec:
+        return cls(str(task.path), level, method, backend, seed, asdict(config), keep_failed, rerun)
 
 
 @dataclass
 class AttemptOutcome:
     """What attempt ``index`` produced: ``result`` (its demo, when successful, is the replayed one to
-    keep), the navigation visibility of that demo and the seconds spent outside the search."""
+    keep), the navigation visibility of that demo, the seconds spent outside the search and, when the
+    run is recorded, the attempt's search log (replayed into the run's recording by the writer)."""
 
     index: int
     result: AttemptResult
     visibility_nav: float | None
     extra_s: float
+    recording: RecordingBuffer | None = None
 
 
 def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]]) -> dict:
@@ -108,14 +112,15 @@ class AttemptRunner:
     """Runs attempts of one run in its own backend (:meth:`run`), one at a time.
 
     Built in the writing process from the objects it already loaded, or in a worker by
-    :meth:`from_spec`. With a rerun ``recorder`` every attempt's search tree is logged to it."""
+    :meth:`from_spec`. With ``rerun`` every attempt's search tree is logged to a
+    :class:`~momagen.io.rerun_log.RecordingBuffer` sent back with its outcome."""
 
     def __init__(self, task: TaskSpec, level: str, method: str, backend_name: str, seed: int,
-                 config: GenerationConfig, keep_failed: bool = False, recorder: Any = None,
+                 config: GenerationConfig, keep_failed: bool = False, rerun: bool = False,
                  source_demo: Demo | None = None, phases: tuple[source.PhaseSegments, ...] | None = None) -> None:
         self.task, self.level, self.seed, self.config = task, level, seed, config
         self.method = get_method(method)
-        self.keep_failed, self.recorder = keep_failed, recorder
+        self.keep_failed, self.rerun = keep_failed, rerun
         self.source_demo = source_demo if source_demo is not None else load_demo(task.source_demo)
         self.phases = phases if phases is not None else source.segment_source(self.source_demo, task)
         self.kin = Kinematics(task.robot)
@@ -123,9 +128,9 @@ class AttemptRunner:
         self.backend = self._backend_cm.__enter__()
 
     @classmethod
-    def from_spec(cls, spec: RunSpec, recorder: Any = None) -> AttemptRunner:
+    def from_spec(cls, spec: RunSpec) -> AttemptRunner:
         return cls(load_task(spec.task_path), spec.level, spec.method, spec.backend, spec.seed,
-                   GenerationConfig(**spec.config), spec.keep_failed, recorder)
+                   GenerationConfig(**spec.config), spec.keep_failed, spec.rerun)
 
     def run(self, i: int) -> AttemptOutcome:
         """Attempt ``i``: sample its scene, search, and replay a found demo open loop to keep that run."""
@@ -133,8 +138,9 @@ class AttemptRunner:
         t0 = time.perf_counter()
         rng = np.random.default_rng([self.seed, i])
         sample = sample_scene(task, self.level, rng, backend=backend)
-        search_log = (SearchLog(self.recorder, f"attempts/{i:04d}", i, self.kin, sample.scene)
-                      if self.recorder is not None else None)
+        recording = RecordingBuffer() if self.rerun else None
+        search_log = (SearchLog(recording, f"attempts/{i:04d}", i, self.kin, sample.scene)
+                      if recording is not None else None)
         attempt = Attempt(task, self.source_demo, self.phases, sample.scene, backend, self.kin, self.method, config,
                           rng, search_log, keep_failed=self.keep_failed)
         t_setup = time.perf_counter() - t0
@@ -156,7 +162,7 @@ class AttemptRunner:
             search_log.finish(attempt.tree, result.success, result.failure, result.failure_phase, result.reason,
                               result.tally)
         result.tree = {}  # the search tree stays in the worker (and the recording): it is not sent back
-        return AttemptOutcome(i, result, vis, t_setup + time.perf_counter() - t1)
+        return AttemptOutcome(i, result, vis, t_setup + time.perf_counter() - t1, recording)
 
     def close(self) -> None:
         self._backend_cm.__exit__(None, None, None)

@@ -8,7 +8,10 @@ Entity layout (open the file with ``rerun FILE.rrd``)::
     <anything>/log               text events (search nodes, failures, ...)
 
 A search recording has one tab per attempt in its blueprint (:meth:`Recorder.add_attempt_view`) and
-a ``search`` timeline that counts nodes over the whole recording (:meth:`Recorder.tick`).
+a ``search`` timeline that counts nodes over the whole recording (:meth:`Recorder.tick`). An attempt
+logs into a :class:`RecordingBuffer` wherever it runs (this process, a local worker, a Ray actor);
+the writing process replays the buffers into its one :class:`Recorder` in attempt order, so the
+recording is the same whatever the executor and the number of workers.
 
 Shapes are logged once as static data under ``.../shapes`` and moved by a ``Transform3D`` on the
 entity itself, so a long recording stays small. The library never prints: a recorder is passed
@@ -43,6 +46,11 @@ class CameraFrame(Protocol):
 
 def _transform(T: np.ndarray) -> rr.Transform3D:
     return rr.Transform3D(translation=T[:3, 3], rotation=rr.Quaternion(xyzw=matrix_to_quat(T[:3, :3])))
+
+
+def shaped_links(shapes: Mapping[str, list[Shape]]) -> tuple[str, ...]:
+    """The links of ``read_urdf_shapes`` that have shapes, i.e. whose poses are worth logging."""
+    return tuple(link for link, s in shapes.items() if s)
 
 
 def _rgba8(rgba: Iterable[float]) -> list[int]:
@@ -121,7 +129,7 @@ class Recorder:
     def log_robot_model(self, spec: RobotSpec, root: str = "world/robot") -> None:
         """The robot's visual shapes per link, static; poses come with :meth:`log_link_poses`."""
         shapes = read_urdf_shapes(spec.urdf_path, "visual")
-        self._robot_links = tuple(link for link, s in shapes.items() if s)
+        self._robot_links = shaped_links(shapes)
         for link in self._robot_links:
             self.log_shapes(f"{root}/{link}", shapes[link])
 
@@ -191,3 +199,48 @@ class Recorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class RecordingBuffer:
+    """One attempt's :class:`Recorder` calls, kept in order to be replayed into the run's recorder.
+
+    It has the recorder's logging methods and records each call with its arguments (arrays, specs:
+    plain picklable data), so an attempt can log in a worker process and the buffer travel back with
+    its outcome. ``tick`` counts this buffer's own ticks; on :meth:`replay` the recorder's ``tick``
+    places them after everything replayed before, so attempts follow each other on the timeline.
+    """
+
+    LOGGING = frozenset({"set_time", "add_attempt_view", "log_shapes", "log_scene", "log_link_poses",
+                         "log_body_poses", "log_camera", "log_path", "log_points", "log_text",
+                         "log_document", "log_boxes", "clear", "log_scalar"})
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, tuple, dict]] = []
+        self._robot_links: tuple[str, ...] = ()
+        self._ticks = 0
+
+    def __getattr__(self, name: str):  # only the logging methods; everything else is a real AttributeError
+        if name not in RecordingBuffer.LOGGING:
+            raise AttributeError(name)
+
+        def call(*args: object, **kwargs: object) -> None:
+            self.calls.append((name, args, kwargs))
+        return call
+
+    def tick(self, timeline: str = "search") -> int:
+        self.calls.append(("tick", (timeline,), {}))
+        self._ticks += 1
+        return self._ticks
+
+    def log_robot_model(self, spec: RobotSpec, root: str = "world/robot") -> None:
+        self.calls.append(("log_robot_model", (spec,), {"root": root}))
+        self._robot_links = shaped_links(read_urdf_shapes(spec.urdf_path, "visual"))
+
+    @property
+    def robot_links(self) -> tuple[str, ...]:
+        return self._robot_links
+
+    def replay(self, recorder: Recorder) -> None:
+        """Make every recorded call on ``recorder``, in order."""
+        for name, args, kwargs in self.calls:
+            getattr(recorder, name)(*args, **kwargs)

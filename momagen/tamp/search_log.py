@@ -29,7 +29,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from momagen.io.rerun_log import Recorder
+from momagen.io.rerun_log import Recorder, RecordingBuffer
 from momagen.planning.kinematics import Kinematics
 from momagen.tamp.tree import SearchTree, tally_text
 from momagen.world.bodies import Shape, shape_bounds
@@ -75,27 +75,25 @@ def short(values: dict[str, Any] | None) -> str:
 class SearchLog:
     """Logs one attempt (number ``index``, entity root ``root``) of a search to ``recorder``."""
 
-    def __init__(self, recorder: Recorder, root: str, index: int, kin: Kinematics, scene: SceneSpec) -> None:
+    def __init__(self, recorder: Recorder | RecordingBuffer, root: str, index: int, kin: Kinematics, scene: SceneSpec) -> None:
         self.recorder, self.root, self.index, self.kin, self.scene = recorder, root, index, kin, scene
         spec = kin.spec
         self.spec = spec
         self.links: tuple[str, ...] = ()
         self.link_boxes = link_boxes(spec.urdf_path)
         self.body_boxes = owner_boxes((b.name, b.shapes) for b in scene.bodies)
-        self.first_tick = self.last_tick = 0
         self.highlighted = False
         self.candidates: dict[int, list] = {}  # phase node -> its base candidates, in rank order
         self.look_target: np.ndarray | None = None
 
-    def tick(self) -> int:
+    def tick(self) -> None:
         self.recorder.set_time("attempt", self.index)
-        self.last_tick = self.recorder.tick("search")
-        return self.last_tick
+        self.recorder.tick("search")
 
     # ------------------------------------------------------------------ the attempt's start and end
     def begin(self) -> None:
         """The scene, at the attempt's first tick."""
-        self.first_tick = self.tick()
+        self.tick()
         self.recorder.log_scene(self.scene, root=f"{self.root}/scene")
         self.recorder.log_robot_model(self.spec, root=f"{self.root}/robot")
         self.links = self.recorder.robot_links
@@ -122,7 +120,7 @@ class SearchLog:
                  f"**reason** {reason}" if reason else "", "",
                  f"**tally** {tally_text(tally)}", "",
                  f"{bases} base candidates in {len(self.candidates)} phase search(es); "
-                 f"{tree.graph.number_of_nodes() - 1} search nodes (ticks {self.first_tick}–{self.last_tick})"]
+                 f"{tree.graph.number_of_nodes() - 1} search nodes"]
         if tally["causes"]:
             lines += ["", "| cause | failures |", "|---|---|", *(f"| {c} | {n} |" for c, n in tally["causes"].items())]
         if tally["bodies"]:
