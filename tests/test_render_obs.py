@@ -24,6 +24,7 @@ from momagen.io.demos import T_from_pose7, load_demo
 from momagen.io.replay import scene_for_demo, task_for_demo
 from momagen.obs import VOXEL_M, RenderSettings, StateRenderer, fuse, read_states, render_dataset, voxel_representatives
 from momagen.obs import dataset as obs_dataset
+from momagen.obs.pointcloud import farthest_points
 from momagen.obs.dataset import main
 from momagen.taskspec.task import DEFAULT_POINTCLOUD_CROP, load_task
 from momagen.world.bodies import Shape
@@ -147,6 +148,19 @@ def test_voxel_thinning_then_fps_and_its_fallback() -> None:
 
 
 # ------------------------------------------------------------------------------------------ the file
+def test_farthest_point_sampling_is_exact() -> None:
+    # Each pick is a point farthest from the picks before it: an approximate sampler fails this.
+    task, images, T_world_base = _camera_images(460, 64)
+    cloud = fuse(images, T_world_base, task.pointcloud_crop, 100_000, voxel_m=0.0)
+    points = np.unique(cloud.xyz_base, axis=0).astype(np.float64)  # every cropped pixel once
+    picks = farthest_points(points, 500)
+    assert len(set(picks.tolist())) == 500
+    nearest = np.full(len(points), np.inf)
+    for before, pick in zip(picks[:-1], picks[1:]):
+        nearest = np.minimum(nearest, np.linalg.norm(points - points[before], axis=1))
+        assert nearest[pick] >= nearest.max() - 1e-6
+
+
 def test_keys_shapes_and_dtypes(rendered: Path) -> None:
     with h5py.File(SOURCE) as src, h5py.File(rendered) as f:
         src.visit(lambda k: f[k])  # every original group and dataset is still there

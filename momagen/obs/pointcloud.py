@@ -3,16 +3,25 @@
 Each image is back-projected with its pinhole intrinsics and camera pose, the points of all images
 are expressed in the robot base frame, cropped with an axis-aligned box in that frame (the task's
 ``pointcloud_crop``, see :mod:`momagen.taskspec.task`), thinned on a voxel grid (one source point
-per occupied voxel) and reduced to a fixed number of points by farthest-point sampling (open3d's).
+per occupied voxel) and reduced to a fixed number of points by farthest-point sampling.
 Every point is one of the back-projected pixels and keeps that pixel's colour and segmentation label.
 
-The voxel step is there for speed: open3d's farthest-point sampling costs about 1.7 ns x input
-points x output points on one core (2025-12, this repository's 2-core machine), and on pick_cup's
-source demo at 128 px (every 8th of 654 steps: 82 frames) the crop keeps 14,640-38,815 points per
-frame (median 24,126); 5 mm voxels keep 3,836-22,237 (median 12,872), at least 4,096 in 80 of the
-82 frames (2.5 mm: 82 of 82 but a median of 14,341; 10 mm: 73 of 82, median 10,993). Most of what
-the voxels merge is the wrist cameras' dense view of nearby surfaces; the eyes' pixels are about
-1 cm apart on the table already.
+The sampler is fpsample's QuickFPS (``bucket_fps_kdline_sampling``): exact farthest-point sampling
+(every pick is a point farthest from those picked before it, to float32 rounding: within 2e-9 m on
+pick_cup's frames, tested; ties may be broken otherwise than the textbook O(N x n) loop would),
+found with a k-d tree's buckets instead of a pass over every input point per output point. It
+replaced open3d's ``farthest_point_down_sample``, which is that loop and costs about 1.7 ns x input
+points x output points on one core (2025-12, this repository's 2-core machine): with 4,096 output
+points it costs 28 ms even on the smallest input that needs sampling (4,097 points) and 90 ms on
+a median frame, more than the 40 ms a frame may cost with its three renders; QuickFPS takes about
+4-6 ms on the same frames. Its first point is fixed by its k-d tree (``start_idx=0`` indexes the
+tree's order, not the input's), so the sample is deterministic.
+
+The voxel step is there for speed too: on pick_cup's source demo at 128 px (every 8th of 654
+steps: 82 frames) the crop keeps 14,640-38,815 points per frame (median 24,126); 5 mm voxels keep
+3,836-22,237 (median 12,872), at least 4,096 in 80 of the 82 frames (2.5 mm: 82 of 82 but a median
+of 14,341; 10 mm: 73 of 82, median 10,993). Most of what the voxels merge is the wrist cameras'
+dense view of nearby surfaces; the eyes' pixels are about 1 cm apart on the table already.
 """
 
 from __future__ import annotations
@@ -83,14 +92,23 @@ def voxel_representatives(p_base: np.ndarray, origin_base: np.ndarray, voxel_m: 
     return np.sort(first)
 
 
+def farthest_points(points: np.ndarray, n: int) -> np.ndarray:
+    """Indices of ``n`` of ``points`` (M, 3), M > n, chosen by exact farthest-point sampling (see the
+    module's docstring), in the order they were picked."""
+    import fpsample  # here, not at the top: only point clouds need it
+
+    height = min(5, int(np.log2(len(points))))  # buckets of 2^5 points: QuickFPS's choice for this size
+    return np.asarray(fpsample.bucket_fps_kdline_sampling(points, n, h=height, start_idx=0), dtype=np.int64)
+
+
 def fuse(images: Sequence[tuple[CameraImage, float]], T_world_base: np.ndarray,
          crop_base: tuple[Sequence[float], Sequence[float]], n_points: int, voxel_m: float = VOXEL_M) -> PointCloud:
     """The images (each with its camera's far plane, m) fused into ``n_points`` points in the base frame.
 
     Points outside the box ``crop_base`` = (min, max) corners (m, base frame) are dropped; if more
     than ``n_points`` survive, the points are thinned to one per voxel of edge ``voxel_m`` (m; 0: no
-    thinning, see :func:`voxel_representatives`), then open3d's farthest-point sampling (starting
-    from the first point: deterministic) picks ``n_points``. If fewer than ``n_points`` voxels are
+    thinning, see :func:`voxel_representatives`), then farthest-point sampling
+    (:func:`farthest_points`) picks ``n_points``. If fewer than ``n_points`` voxels are
     occupied, the sampling runs on all cropped points instead. If fewer than ``n_points`` survive the
     crop, all of them are kept and repeated in order (0, 1, ..., M-1, 0, 1, ...) up to ``n_points``,
     so every frame has the same shape; if none survive, the cloud is ``n_points`` zeros with colour
@@ -123,10 +141,5 @@ def fuse(images: Sequence[tuple[CameraImage, float]], T_world_base: np.ndarray,
             thinned = kept[voxel_representatives(p_base[kept], lo, voxel_m)]
             if thinned.size >= n_points:
                 kept = thinned
-        candidates = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p_base[kept]))
-        # open3d's sampler returns points, not indices: each point's index rides along as its normal
-        # (copied unchanged by the sampler), so that colours and labels follow their points.
-        candidates.normals = o3d.utility.Vector3dVector(np.repeat(kept[:, None].astype(np.float64), 3, axis=1))
-        sampled = candidates.farthest_point_down_sample(n_points)
-        chosen = np.asarray(sampled.normals)[:, 0].astype(np.int64)
+        chosen = kept[farthest_points(p_base[kept], n_points)]
     return PointCloud(p_base[chosen].astype(np.float32), np.ascontiguousarray(rgb[chosen]), seg[chosen])
