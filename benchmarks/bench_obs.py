@@ -1,6 +1,6 @@
 """Observation rendering from states (``momagen.render_obs``), printed as one JSON object.
 
-    python benchmarks/bench_obs.py [DATASET.hdf5] [--size 128] [--points 4096] [--voxel 0.005] [--every 8] [--frames 20]
+    python benchmarks/bench_obs.py [DATASET.hdf5] [--size 128] [--points 4096] [--voxel 0.005] [--every 1] [--frames 20]
 
 On pick_cup's source demo by default (654 steps in the apartment), at the settings users run:
 
@@ -55,7 +55,9 @@ def time_frames(path: Path, size: int, points: int, voxel_m: float, frames: int)
     render_s = cloud_s = 0.0
     cropped, voxels = [], []
     with StateRenderer(demo, states, task.robot) as renderer:
-        renderer.render(int(steps[0]), CAMERAS, size)  # first render builds the renderer's caches
+        first = renderer.render(int(steps[0]), CAMERAS, size)  # first render builds the renderer's caches
+        fuse([(first[c], task.robot.cameras[c].far) for c in CAMERAS], renderer.T_world_base(),  # first fuse
+             task.pointcloud_crop, points, voxel_m)  # imports open3d and fpsample (about 1 s, once per process)
         for step in steps.tolist():
             t0 = time.perf_counter()
             images = renderer.render(step, CAMERAS, size)
@@ -104,7 +106,8 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--points", type=int, default=4096)
     parser.add_argument("--voxel", type=float, default=VOXEL_M, help="voxel edge (m) before FPS; 0: none")
-    parser.add_argument("--every", type=int, default=8, help="steps between frames of the whole-dataset runs")
+    parser.add_argument("--every", type=int, default=1,
+                        help="steps between frames of the whole-dataset runs (default 1: every step, as a policy reads them)")
     parser.add_argument("--frames", type=int, default=20, help="frames timed for ms_per_frame and ms_pointcloud")
     args = parser.parse_args()
     ms_frame, ms_cloud, steps, counts = time_frames(args.dataset, args.size, args.points, args.voxel, args.frames)
