@@ -6,11 +6,15 @@
 Each cell's attempts are split across ``--workers`` processes of ``python -m momagen.search``
 (disjoint attempt indices of one seed, so the cell is the same whatever the worker count) by
 ``momagen.experiment.run_cell``, the grid's cell runner. Prints a JSON list of cells ``{task,
-level, method, attempts, success_rate, visibility_nav, s_per_success}`` where ``s_per_success`` is
-process seconds (one core each) per successful demo (each process's own clock: where the workers
-share physical cores it includes their contention: ``--workers 1`` gives the one-core figure), and
-writes each cell's summary (those keys plus successes, wall_s, workers, seed, failures,
-by_component_s) to ``--results/<task>_<level>_<method>.json``.
+level, method, attempts, success_rate, visibility_nav, s_per_success, s_per_success_by_part,
+total_over_kept}`` where ``s_per_success`` is process seconds (one core each) per successful demo
+(each process's own clock: where the workers share physical cores it includes their contention:
+``--workers 1`` gives the one-core figure), ``s_per_success_by_part`` splits the attempts' time
+per success into :data:`momagen.tamp.tree.PARTS` (the simulated pass that is kept, simulation on
+branches abandoned and in failed attempts, the open-loop replay check, the search's renders, base
+and arm planning, collision checks, the rest) and ``total_over_kept`` is the attempts' time over
+the kept pass; writes each cell's summary (those keys plus successes, wall_s, workers, seed,
+failures, by_component_s) to ``--results/<task>_<level>_<method>.json``.
 """
 
 from __future__ import annotations
@@ -53,7 +57,8 @@ def main() -> None:
                 cells.append(cell)
                 print(json.dumps(cell), file=sys.stderr)
     print(json.dumps([{k: c[k] for k in ("task", "level", "method", "attempts", "success_rate", "visibility_nav",
-                                         "s_per_success")} for c in cells]))
+                                         "s_per_success", "s_per_success_by_part", "total_over_kept")}
+                      for c in cells]))
 
 
 if __name__ == "__main__":

@@ -53,6 +53,24 @@ def test_outputs_and_stats(small_run):
     assert (small_run / "search.rrd").stat().st_size > 10_000
 
 
+def test_each_attempts_time_is_split_into_parts_that_add_up(small_run):
+    from momagen.tamp.tree import PARTS
+
+    stats = json.loads((small_run / "stats.json").read_text())
+    for entry in stats["attempt_log"]:
+        parts, seconds = entry["parts"], entry["seconds"]
+        assert set(parts) == set(PARTS) and all(v >= -1e-3 for v in parts.values()), parts
+        # the parts are the attempt's whole wall time: at least the components timed inside it
+        assert sum(parts.values()) >= sum(seconds.values()) - 0.01
+        kept = parts["simulation_kept"]
+        assert (kept > 0) == entry["success"]
+        assert kept + parts["simulation_abandoned"] == pytest.approx(seconds["simulation"], abs=0.01)
+        if entry["success"]:
+            assert parts["replay_check"] > 0  # the kept demo was replayed open loop
+    assert stats["time"]["by_part"]["simulation_kept"] == pytest.approx(
+        sum(e["parts"]["simulation_kept"] for e in stats["attempt_log"]), abs=0.01)
+
+
 def test_generated_demos_replay_to_success(small_run):
     task = load_task("pick_cup")
     for i in range(len(list_demos(small_run / "dataset.hdf5"))):

@@ -51,7 +51,7 @@ from momagen.cli import ArgumentParser, die_with_parent, index
 from momagen.errors import MomagenError, UnknownNameError
 from momagen.io.outdir import claim
 from momagen.tamp.methods import METHODS
-from momagen.tamp.tree import COMPONENTS, FAILURES
+from momagen.tamp.tree import COMPONENTS, FAILURES, PARTS
 from momagen.taskspec.levels import LEVELS
 from momagen.taskspec.task import available_tasks
 
@@ -151,9 +151,11 @@ def merge_stats(parts: Sequence[dict]) -> dict:
     per_demo = [v for p in parts for v in p["visibility_nav"]["per_demo"]]
     failures = Counter({k: 0 for k in FAILURES})
     by_component = Counter({k: 0.0 for k in COMPONENTS})
+    by_part = Counter({k: 0.0 for k in PARTS})
     for p in parts:
         failures.update(p["failures"])
         by_component.update(p["time"]["by_component"])
+        by_part.update(p["time"].get("by_part", {}))
     total_s = sum(p["time"]["total_s"] for p in parts)
     modes = {p.get("grasp_mode") for p in parts}
     if len(modes) > 1:
@@ -165,7 +167,8 @@ def merge_stats(parts: Sequence[dict]) -> dict:
             "visibility_nav": {"mean": _mean(per_demo), "per_demo": per_demo},
             "failures": dict(failures),
             "time": {"total_s": round(total_s, 2), "per_success_s": round(total_s / successes, 2) if successes else None,
-                     "by_component": {k: round(v, 3) for k, v in by_component.items()}},
+                     "by_component": {k: round(v, 3) for k, v in by_component.items()},
+                     "by_part": {k: round(v, 3) for k, v in by_part.items()}},
             "attempt_log": log}
 
 
@@ -177,7 +180,20 @@ def cell_summary(stats: dict) -> dict:
             "visibility_nav": round(vis, 4) if vis is not None else None,
             "s_per_success": stats["time"]["per_success_s"], "successes": stats["successes"],
             "wall_s": stats["time"].get("wall_s"), "workers": len(stats.get("parts", [])) or None,
-            "seed": stats["seed"], "failures": stats["failures"], "by_component_s": stats["time"]["by_component"]}
+            "seed": stats["seed"], "failures": stats["failures"], "by_component_s": stats["time"]["by_component"],
+            **per_success_parts(stats)}
+
+
+def per_success_parts(stats: dict) -> dict:
+    """``s_per_success_by_part``: the attempts' time (process seconds) per successful demo in
+    :data:`~momagen.tamp.tree.PARTS`, and ``total_over_kept``: all of it over the kept simulated pass
+    (1.0 would be a generator that spends nothing beyond simulating the demos it keeps)."""
+    parts, successes = stats["time"].get("by_part"), stats["successes"]
+    if not parts or not successes:
+        return {"s_per_success_by_part": None, "total_over_kept": None}
+    kept = parts.get("simulation_kept", 0.0)
+    return {"s_per_success_by_part": {k: round(v / successes, 3) for k, v in parts.items()},
+            "total_over_kept": round(sum(parts.values()) / kept, 2) if kept > 0 else None}
 
 
 def write_json_atomic(path: Path, data: dict) -> None:

@@ -151,10 +151,14 @@ class AttemptRunner:
             result.demo.annotation = annotation_for(task, result.marks)
             demo, vis, why = (replay_and_measure(backend, task, result.demo, result, config)
                               if config.replay_check else (result.demo, float("nan"), ""))
+            result.parts["replay_check"] = time.perf_counter() - t1
             if demo is None:
+                parts = result.parts  # the search's pass is not kept after all
+                parts["simulation_abandoned"] += parts["simulation_kept"]
+                parts["simulation_kept"] = 0.0
                 result = AttemptResult(False, "execution", f"the demo did not replay to success open loop: {why}",
                                        None, result.steps, result.seconds, failure_phase=len(self.phases),
-                                       tally=result.tally, failed_run=result.demo)
+                                       tally=result.tally, failed_run=result.demo, parts=parts)
                 vis = None
             else:
                 result.demo = demo
@@ -162,6 +166,9 @@ class AttemptRunner:
             search_log.finish(attempt.tree, result.success, result.failure, result.failure_phase, result.reason,
                               result.tally)
         result.tree = {}  # the search tree stays in the worker (and the recording): it is not sent back
+        parts = result.parts
+        parts["replay_check"] = parts.get("replay_check", 0.0)
+        parts["rest"] = time.perf_counter() - t0 - sum(parts.values())
         return AttemptOutcome(i, result, vis, t_setup + time.perf_counter() - t1, recording)
 
     def close(self) -> None:

@@ -23,7 +23,7 @@ import numpy as np
 from momagen.errors import MomagenError
 from momagen.executors.attempt import WORKER_LOST
 from momagen.tamp.generator import AttemptResult
-from momagen.tamp.tree import COMPONENTS, FAILURES
+from momagen.tamp.tree import COMPONENTS, FAILURES, PARTS
 
 RUN_FAILURES = (*FAILURES, WORKER_LOST)
 
@@ -42,6 +42,7 @@ class RunStats:
     failures: Counter = field(default_factory=Counter)
     visibility_per_demo: list[float] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
+    parts: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PARTS, 0.0))
     started: float = field(default_factory=time.perf_counter)
     attempt_log: list[dict] = field(default_factory=list)
     earlier_s: float = 0.0  # process seconds of the sessions this run was resumed from
@@ -49,14 +50,15 @@ class RunStats:
     def add(self, index: int, result: AttemptResult, extra_s: float, visibility_nav: float | None = None) -> None:
         seconds = dict.fromkeys(COMPONENTS, 0.0) | dict(result.seconds)
         seconds["other"] += extra_s
-        self._count(result.success, result.failure, visibility_nav, seconds)
+        parts = {k: round(result.parts.get(k, 0.0), 4) for k in PARTS} if result.parts else {}
+        self._count(result.success, result.failure, visibility_nav, seconds, parts)
         self.attempt_log.append({"attempt": index, "success": result.success, "failure": result.failure,
                                  "phase": result.failure_phase, "reason": result.reason, "steps": result.steps,
                                  "visibility_nav": visibility_nav, "tally": result.tally,
-                                 "seconds": {k: round(v, 3) for k, v in seconds.items()}})
+                                 "seconds": {k: round(v, 3) for k, v in seconds.items()}, "parts": parts})
 
     def _count(self, success: bool, failure: str | None, visibility_nav: float | None,
-               seconds: dict[str, float]) -> None:
+               seconds: dict[str, float], parts: dict[str, float]) -> None:
         self.attempts += 1
         if success:
             self.successes += 1
@@ -65,11 +67,14 @@ class RunStats:
             self.failures[failure or "timeout"] += 1
         for k, v in seconds.items():
             self.seconds[k] = self.seconds.get(k, 0.0) + v
+        for k, v in parts.items():
+            self.parts[k] = self.parts.get(k, 0.0) + v
 
     def replay_log(self, entries: list[dict]) -> None:
         """Count the attempts of ``entries`` (a previous session's log) as if they had run here."""
         for e in entries:
-            self._count(bool(e["success"]), e["failure"], e["visibility_nav"], dict(e.get("seconds", {})))
+            self._count(bool(e["success"]), e["failure"], e["visibility_nav"], dict(e.get("seconds", {})),
+                        dict(e.get("parts", {})))
             self.attempt_log.append(e)
 
     def to_dict(self) -> dict:
@@ -86,7 +91,8 @@ class RunStats:
                 "failures": failures,
                 "time": {"total_s": round(total, 2),
                          "per_success_s": round(total / self.successes, 2) if self.successes else None,
-                         "by_component": {k: round(v, 3) for k, v in self.seconds.items()}},
+                         "by_component": {k: round(v, 3) for k, v in self.seconds.items()},
+                         "by_part": {k: round(v, 3) for k, v in self.parts.items()}},
                 "attempt_log": self.attempt_log}
 
 

@@ -18,7 +18,9 @@ pair involving the scene or a held body uses python-fcl.
 
 from __future__ import annotations
 
+import functools
 import math
+import time
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -174,18 +176,32 @@ class _AtQ:
             self.coal_placed = True
 
 
+def _timed_query(method: Callable) -> Callable:
+    """A query whose wall time is added to the world's ``query_s`` (what generation spends checking)."""
+    @functools.wraps(method)
+    def timed(self: CollisionWorld, *args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self.query_s += time.perf_counter() - t0
+    return timed
+
+
 class CollisionWorld:
     """Robot + scene + held bodies, with an allowed-collision matrix (ACM) over link and body names.
 
     ``padding_m`` grows every scene shape (box extents by 2 * padding, cylinder and sphere radii by
     padding), so robot-vs-scene checks keep that margin; self-collision is not padded.
     ``base_margin_m`` grows the base link's shapes alone the same way: the base follows its path
-    with a lag that a margin on the hands would turn into unreachable grasps.
+    with a lag that a margin on the hands would turn into unreachable grasps. ``query_s`` is the
+    wall time (s) spent in the queries so far.
     """
 
     def __init__(self, spec: RobotSpec, scene: SceneSpec | None = None, padding_m: float = 0.0,
                  base_margin_m: float = 0.0) -> None:
         self.spec, self.padding_m = spec, float(padding_m)
+        self.query_s = 0.0
         urdf = str(spec.urdf_path)
         self._model = pin.buildModelFromUrdf(urdf)
         self._data = self._model.createData()
@@ -317,6 +333,7 @@ class CollisionWorld:
         return T_world_body
 
     # --- queries ------------------------------------------------------------------------------
+    @_timed_query
     def in_collision(self, q: np.ndarray) -> bool:
         """True if the robot (or a held body) collides with itself or with the scene at ``q``."""
         at = _AtQ(self, self._regressor(q))
@@ -325,6 +342,7 @@ class CollisionWorld:
             return True
         return any(self._collide(at.obj(i), self._static[k].obj) for i, k in self._scene_candidates(X))
 
+    @_timed_query
     def check(self, q: np.ndarray) -> CollisionReport:
         """Every colliding pair at ``q``, split into self / scene / held-body collisions."""
         at = _AtQ(self, self._regressor(q))
@@ -341,6 +359,7 @@ class CollisionWorld:
                 (held_pairs if m.held_by else scene_pairs).add((m.owner, self._static[k].owner))
         return CollisionReport(tuple(sorted(self_pairs)), tuple(sorted(scene_pairs)), tuple(sorted(held_pairs)))
 
+    @_timed_query
     def clearance(self, q: np.ndarray) -> float:
         """Minimum signed distance (m) from the robot and held bodies to the (padded) scene.
 
@@ -353,6 +372,7 @@ class CollisionWorld:
         return _min_distance(bound.ravel(), lambda p: fcl.distance(
             at.obj(p // n), self._static[p % n].obj, self._dreq, fcl.DistanceResult()))
 
+    @_timed_query
     def self_clearance(self, q: np.ndarray) -> float:
         """Minimum signed distance (m) over the checked self pairs (held bodies included); negative when
         in contact (minus the deepest penetration depth)."""
@@ -360,6 +380,7 @@ class CollisionWorld:
         bound = np.linalg.norm(at.S @ self._C @ self._PT, axis=0) - self._R
         return _min_distance(bound, lambda p: self._self_hit(p, at, distance=True))
 
+    @_timed_query
     def base_footprint_in_collision(self, x: float, y: float, yaw: float) -> bool:
         """True if the base link's geometry alone, at planar pose (x m, y m, yaw rad), hits the scene."""
         q = np.zeros(len(self.spec.joint_names))

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import abc
 import math
+import time
 from collections.abc import Container, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
@@ -334,6 +335,7 @@ class SimBackend(abc.ABC):
         self.robot = robot
         self.config = config or BackendConfig()
         self._scene: SceneSpec | None = None
+        self.render_s = 0.0  # wall time (s) spent in render() so far
 
     # ---------------------------------------------------------------- lifecycle
     @abc.abstractmethod
@@ -459,12 +461,17 @@ class SimBackend(abc.ABC):
 
     # ---------------------------------------------------------------- sensing
     def render(self, camera: str, width: int | None = None, height: int | None = None) -> CameraImage:
-        """Render a camera of the robot spec (default size: the spec's)."""
+        """Render a camera of the robot spec (default size: the spec's); the wall time is added to
+        ``render_s``."""
         if camera not in self.robot.cameras:
             raise UnknownNameError("camera", camera, self.robot.cameras)
         cam = self.robot.cameras[camera]
-        return self.render_view(self.link_pose(cam.frame), cam.fov_y_deg, width or cam.width, height or cam.height,
-                                cam.near, cam.far)
+        t0 = time.perf_counter()
+        try:
+            return self.render_view(self.link_pose(cam.frame), cam.fov_y_deg, width or cam.width,
+                                    height or cam.height, cam.near, cam.far)
+        finally:
+            self.render_s += time.perf_counter() - t0
 
     @abc.abstractmethod
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,

@@ -75,15 +75,25 @@ class Commander:
         self.grippers = [-1.0, -1.0]
         self.monitor = ExecutionMonitor(backend, [b.name for b in self.scene.bodies
                                                   if not b.is_static and b.name not in self.task.objects])
+        self.step_s: list[float] = []  # wall time of each recorded step (simulation, checks, recording)
+        self.tree.nested_clock = lambda: self.world.query_s + backend.render_s
+
+    def kept_simulation_s(self) -> float:
+        """Wall time of the recorded steps as they stand (the demo's own pass, once the search ends)."""
+        return math.fsum(self.step_s[:len(self.steps)])
 
     # ------------------------------------------------------------------ sending
     def send(self, action: np.ndarray) -> None:
         """Apply and record one control step (every simulated step is recorded); raises
         :class:`~.monitor.ExecutionFailed` when the step knocked a body the task does not move."""
-        with self.tree.timed("simulation"):
-            self.steps.record(action)
-            self.checker.update(self.backend)
-            self.monitor.check(len(self.steps))
+        before = self.tree.seconds["simulation"]
+        try:
+            with self.tree.timed("simulation"):
+                self.steps.record(action)
+                self.checker.update(self.backend)
+                self.monitor.check(len(self.steps))
+        finally:  # a step the monitor fails is recorded too (and backed out of with the others)
+            self.step_s.append(self.tree.seconds["simulation"] - before)
 
     def send_q(self, qs: np.ndarray) -> None:
         """Send each row of ``qs`` (or one configuration) as the commanded configuration, grippers as they are."""
@@ -153,6 +163,7 @@ class Commander:
         self.keep_if_longest()
         self.backend.restore_state(snap.sim)
         self.steps.truncate(snap.steps)
+        del self.step_s[snap.steps:]
         self.q_cmd, self.grippers = snap.q_cmd, snap.grippers
         self.nav_steps, self.marks = snap.nav_steps, snap.marks
         self.checker = snap.checker

@@ -67,6 +67,7 @@ class AttemptResult:
     failure_phase: int | None = None  # phase index of the reported failure (== number of phases: at the end)
     tally: dict = field(default_factory=dict)  # the attempt's failures counted by cause (SearchTree.tally)
     failed_run: Demo | None = None  # with keep_failed: the longest execution of a failed attempt
+    parts: dict[str, float] = field(default_factory=dict)  # Attempt.parts: the search's time in PARTS
 
 
 class Attempt:
@@ -87,6 +88,7 @@ class Attempt:
         """Load the scene and start recording (see :meth:`.Commander.start`); the log gets the scene."""
         if self.log is not None:
             self.log.begin()
+        self.renders_before = self.cmd.backend.render_s
         self.cmd.start()
 
     def run(self) -> AttemptResult:
@@ -108,7 +110,20 @@ class Attempt:
         phase = None if ok or failure is None else failure.phase
         tally = self.tree.tally(cmd.scene.names)
         return AttemptResult(ok, kind, reason, demo, len(cmd.steps), dict(self.tree.seconds), list(cmd.nav_steps),
-                             list(cmd.marks), self.tree.summary(), phase, tally, None if ok else cmd.longest_failed)
+                             list(cmd.marks), self.tree.summary(), phase, tally, None if ok else cmd.longest_failed,
+                             self.parts(ok))
+
+    def parts(self, ok: bool) -> dict[str, float]:
+        """Where the search's time went, in parts that do not overlap (:data:`~.tree.PARTS` but the
+        replay check and the rest, which the caller adds): the kept pass is the demo's own steps."""
+        tree, cmd = self.tree, self.cmd
+        kept = cmd.kept_simulation_s() if ok else 0.0
+
+        def own(*components: str) -> float:  # a component's time without the checks and renders inside it
+            return sum(tree.seconds[c] - tree.nested[c] for c in components)
+        return {"simulation_kept": kept, "simulation_abandoned": own("simulation") - kept,
+                "planning_base": own("base_sampling", "base_planning"), "planning_arm": own("arm_ik", "arm_planning"),
+                "collision_checks": cmd.world.query_s, "renders": cmd.backend.render_s - self.renders_before}
 
     # ------------------------------------------------------------------ the search over phases
     def solve_phase(self, i: int, parent: int) -> bool:

@@ -22,6 +22,13 @@ from typing import Any
 import networkx as nx
 
 COMPONENTS = ("base_sampling", "base_planning", "arm_ik", "arm_planning", "simulation", "other")
+PARTS = ("simulation_kept", "simulation_abandoned", "replay_check", "renders", "planning_base", "planning_arm",
+         "collision_checks", "rest")
+"""An attempt's wall time in parts that add up to it: the recorded steps of the demo kept
+(``simulation_kept``), every other simulated step (branches backed out of, failed attempts), the
+open-loop replay check with its renders, the search's renders, base and arm planning (sampling,
+IK, OMPL) without the collision checks inside them, the collision checks, and the rest (scene
+sampling and loading, saves and restores, bookkeeping)."""
 FAILURES = ("base_sampling", "base_ik", "base_plan", "arm_ik", "arm_plan", "arm_other", "execution",
             "execution_collision", "disturbed_scene", "held_object_lost", "task_not_satisfied", "timeout")
 
@@ -59,6 +66,8 @@ class SearchTree:
     log: Any = None  # momagen.tamp.search_log.SearchLog or None
     graph: nx.DiGraph = field(default_factory=nx.DiGraph)
     seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
+    nested_clock: Any = None  # () -> s spent so far in work timed on its own (collision checks, renders)
+    nested: dict[str, float] = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
     rejections: Counter = field(default_factory=Counter)
     failure: Failure | None = None
     started: float = field(default_factory=time.perf_counter)
@@ -113,11 +122,16 @@ class SearchTree:
 
     @contextmanager
     def timed(self, component: str) -> Iterator[None]:
+        """Add the block's wall time to ``seconds[component]`` and the part of it that ``nested_clock``
+        counts to ``nested[component]``."""
         t0 = time.perf_counter()
+        n0 = self.nested_clock() if self.nested_clock is not None else 0.0
         try:
             yield
         finally:
             self.seconds[component] += time.perf_counter() - t0
+            if self.nested_clock is not None:
+                self.nested[component] += self.nested_clock() - n0
 
     def tally(self, scene_bodies: Iterable[str]) -> dict[str, Any]:
         """What the attempt's failures were, counted: ``failures`` (the number of ``fail`` lines),
