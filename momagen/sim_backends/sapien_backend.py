@@ -165,6 +165,12 @@ class SapienBackend(SimBackend):
         self._ids = dict(self._mirror.body_ids)
         self._id_names = {i: n for n, i in self._ids.items()} | {ROBOT_ID: self.robot.name}
         self._setup_joints()
+        # (body, link) names of every PhysX component, looked up by the component itself (SAPIEN hands
+        # out the same Python object for a component as long as it is referenced, as here).
+        self._component_names: dict[Any, tuple[str, str]] = {
+            link: (self.robot.name, link.name) for link in self._links.values()}
+        self._component_names.update({c: (c.entity.name, c.entity.name) for c in self._components.values()})
+        self._dynamic_components = {self._components[n]: n for n in self._dynamic}
         self._grips = {}
         self._scene = scene
         self._scene_token = next(_SCENE_TOKENS)
@@ -196,8 +202,12 @@ class SapienBackend(SimBackend):
             joint.set_drive_properties(damping * gain, damping * (1.0 - gain / cfg.physics_hz), force, "force")
             joint.set_max_velocity(urdf.velocity)
         self._finger_links = {side: [self._links[link] for link in arm.finger_links] for side, arm in spec.arms.items()}
+        self._finger_link_names = {side: {link: link.name for link in links} for side, links in self._finger_links.items()}
         self._finger_pos = {side: [spec.joint_names.index(j) for j in arm.gripper_joints]
                             for side, arm in spec.arms.items()}
+        # The fingers' drive gains as PhysX holds them, set again with each new force limit.
+        self._finger_gains = {k: (self._joints[k].stiffness, self._joints[k].damping)
+                              for pos in self._finger_pos.values() for k in pos}
 
     # ---------------------------------------------------------------- stepping
     def _prepare_action_map(self) -> None:
@@ -222,8 +232,9 @@ class SapienBackend(SimBackend):
             for side in [s for s in self._grips if self._gripper_cmd[s] <= 0.0]:
                 self._release(side)
         for _ in range(self.config.substeps):
-            self._send_targets(clip=True)
-            self._centre_fingers()
+            q = self.joint_positions()
+            self._send_targets(clip=True, q=q)
+            self._centre_fingers(q)
             self.system.step()
         self._step_count += 1
         self._stale, self._contact_dt = False, 1.0 / self.config.physics_hz
@@ -263,14 +274,13 @@ class SapienBackend(SimBackend):
         self.system.unpack(blob)
         self._stale, self._contact_dt = False, _REFRESH_DT_S
 
-    def _centre_fingers(self) -> None:
+    def _centre_fingers(self, q: np.ndarray) -> None:
         """Keep the two fingers of a closing parallel gripper symmetric, as PyBullet's gear constraint
         does: the finger further open pushes harder by ``_CENTRING_N_PER_M`` times the asymmetry, the
         other softer by as much (total squeeze unchanged). A PhysX fixed tendon on ``q1 - q2`` was
         tried and does not do it: the squeezed cup of the grasp test still drifts until one finger
         rests on its open limit, and the squeeze falls to 30 N."""
         force = self.robot.gripper.max_force
-        q = self.joint_positions()
         for side, pos in self._finger_pos.items():
             if len(pos) != 2:
                 continue
@@ -278,28 +288,40 @@ class SapienBackend(SimBackend):
             if self._gripper_cmd[side] > -1.0:  # closing or holding: centre (opening needs no help)
                 shift = float(np.clip(_CENTRING_N_PER_M * (q[pos[0]] - q[pos[1]]) * self._close_sign, -force, force))
             for k, f in zip(pos, (force + shift, force - shift)):
-                joint = self._joints[k]
-                joint.set_drive_properties(joint.stiffness, joint.damping, f, "force")
+                self._joints[k].set_drive_properties(*self._finger_gains[k], f, "force")
 
-    def _send_targets(self, clip: bool = False) -> None:
-        """Drive targets: the joint targets, or with ``clip`` no further from the current position than
-        the velocity limit over the gain, so that the drive asks for at most the limit."""
+    def _send_targets(self, clip: bool = False, q: np.ndarray | None = None) -> None:
+        """Drive targets: the joint targets, or with ``clip`` no further from the current position
+        (``q``, read here if not given) than the velocity limit over the gain, so that the drive asks
+        for at most the limit."""
         targets = self._targets
         if clip:
-            q = self.joint_positions()
+            q = self.joint_positions() if q is None else q
             targets = q + np.clip(targets - q, -self._max_step, self._max_step)
         for joint, target in zip(self._joints, targets.tolist()):
             joint.set_drive_target(target)
 
     # ---------------------------------------------------------------- grasping
     def _touched_by_all_fingers(self, side: str) -> str | None:
-        """The dynamic body every finger link of ``side`` touches (largest total normal force wins)."""
-        fingers = {link.name for link in self._finger_links[side]}
-        touching: dict[str, dict[str, float]] = {f: {} for f in fingers}
-        for c in self.contacts(self.robot.name):
-            if c.link_a in fingers and c.body_b in self._dynamic and c.distance <= _TOUCH_TOLERANCE_M:
-                per = touching[c.link_a]
-                per[c.body_b] = per.get(c.body_b, 0.0) + c.normal_force
+        """The dynamic body every finger link of ``side`` touches (largest total normal force wins).
+
+        The finger-body pairs of :meth:`contacts` (``distance`` and ``normal_force`` computed alike),
+        read without building every contact of the robot: this runs twice per recorded step."""
+        fingers, dynamic = self._finger_link_names[side], self._dynamic_components
+        touching: dict[str, dict[str, float]] = {f: {} for f in fingers.values()}
+        self._refresh()
+        dt = self._contact_dt
+        for contact in self.system.get_contacts():
+            c0, c1 = contact.bodies
+            if c0 in fingers and c1 in dynamic:
+                per, obj = touching[fingers[c0]], dynamic[c1]
+            elif c1 in fingers and c0 in dynamic:
+                per, obj = touching[fingers[c1]], dynamic[c0]
+            else:
+                continue
+            for point in contact.points:
+                if float(point.separation) <= _TOUCH_TOLERANCE_M:
+                    per[obj] = per.get(obj, 0.0) + abs(float(np.dot(point.impulse, point.normal))) / dt
         common = set.intersection(*(set(t) for t in touching.values()))
         if not common:
             return None
@@ -377,6 +399,9 @@ class SapienBackend(SimBackend):
 
     def _names(self, component: Any) -> tuple[str, str]:
         """(body, link) names of a PhysX component: the robot and a URDF link, or a scene body twice."""
+        names = self._component_names.get(component)
+        if names is not None:
+            return names
         if isinstance(component, self._physx.PhysxArticulationLinkComponent):
             return self.robot.name, component.name
         name = component.entity.name
