@@ -252,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     check_target(out)
     info = DatasetInfo(task=task.name, robot=task.robot.name, backend=args.backend,
                        renderer=backend_class(args.backend).renderer, backend_config=backend_config.to_dict(),
+                       solver=backend_class(args.backend).solver_settings(backend_config),
                        control_hz=backend_config.control_hz,
                        task_path=str(task.path), level=args.level, method=method.name, seed=args.seed,
                        source_demo=str(task.source_demo), config=config.to_dict(), scene=scene_to_dict(task.scene))

@@ -15,7 +15,7 @@ import pytest
 
 from momagen.io.demos import list_demos, load_demo
 from momagen.io.replay import backend_config_for, replay_demo
-from momagen.sim_backends import SapienBackend
+from momagen.sim_backends import BackendConfig, SapienBackend
 from momagen.taskspec.task import load_task
 
 SEARCH = [sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D0"]
@@ -63,6 +63,8 @@ def test_generated_demos_replay_to_success(small_run):
 def test_generation_on_sapien_names_its_backend_and_renderer(tmp_path):
     """A ``backend: sapien`` config generates on SAPIEN: the dataset and stats name the backend and its
     renderer, and a replay without ``--backend`` runs on SAPIEN again and succeeds."""
+    from momagen.sim_backends.sapien_backend import tgs_position_iterations
+
     config = tmp_path / "gen.yaml"
     config.write_text("backend: sapien\n")
     out = tmp_path / "sapien"
@@ -76,6 +78,10 @@ def test_generation_on_sapien_names_its_backend_and_renderer(tmp_path):
         for attrs in (f.attrs, f["data"].attrs):
             assert (attrs["backend"], attrs["renderer"]) == ("sapien", SapienBackend.renderer)
         assert json.loads(f.attrs["config"])["backend"] == "sapien"
+        # What PhysX solved with (TGS, capped position iterations), not just the generic count.
+        assert json.loads(f.attrs["solver"]) == SapienBackend.solver_settings(
+            BackendConfig.from_dict(json.loads(f.attrs["backend_config"])))
+        assert json.loads(f.attrs["solver"])["position_iterations"] == tgs_position_iterations(100)
     result = replay_demo(load_demo(out / "dataset.hdf5", 0), load_task("pick_cup"))
     assert result.backend == "sapien" and result.success, result.reason
 

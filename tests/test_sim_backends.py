@@ -144,6 +144,26 @@ def test_config_is_validated_and_merged_strictly():
     assert BackendConfig.from_dict(cfg.to_dict()) == cfg
 
 
+def test_sapien_caps_the_tgs_position_iterations_and_says_so(spec, scene):
+    """The generic count is PhysX's up to the cap (the default 20 as given), generation's 100 is capped;
+    the articulation and the bodies run what ``solver_settings`` reports."""
+    if "sapien" not in BACKENDS:
+        pytest.skip("sapien is not installed")
+    from momagen.sim_backends.sapien_backend import TGS_POSITION_ITERATIONS_MAX, tgs_position_iterations
+
+    assert tgs_position_iterations(20) == 20 and tgs_position_iterations(100) == TGS_POSITION_ITERATIONS_MAX
+    for n in (20, GenerationConfig().solver_iterations):
+        config = BackendConfig(solver_iterations=n)
+        with make_backend("sapien", spec, config) as sim:
+            sim.load_scene(scene)
+            settings = sim.solver_settings(config)
+            assert settings["position_iterations"] == tgs_position_iterations(n)
+            assert sim.articulation.get_solver_position_iterations() == settings["position_iterations"]
+            cup = sim._components["cup"]
+            assert cup.get_solver_position_iterations() == settings["position_iterations"]
+            assert sim.articulation.get_solver_velocity_iterations() == settings["velocity_iterations"] == 1
+
+
 def test_mass_properties_of_an_offset_box():
     body = BodySpec("b", "box", (Shape("box", (0.2, 0.4, 0.6), T_from_xyz_rpy((0.1, 0.0, 0.3))),), np.eye(4), mass=2.0)
     mp = mass_properties(body)

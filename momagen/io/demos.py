@@ -5,6 +5,7 @@ generated datasets (many), so :mod:`momagen.io.replay` and :mod:`momagen.authori
 
     /                                 attrs: format, task, task_path, robot, backend, renderer (what rendered
                                              its cameras, ``SimBackend.renderer``; "" if unrecorded), backend_config (JSON),
+                                             solver (JSON: what the engine solved with, ``SimBackend.solver_settings``),
                                              control_hz, level, method, seed (-1: none), source_demo,
                                              config (JSON), scene (JSON: the task's default scene, every body
                                              with kind, parameters and pose), annotation (JSON: the source
@@ -317,11 +318,15 @@ class DatasetInfo:
     scene: dict[str, Any] = field(default_factory=dict)  # the task's default scene (scene_to_dict)
     annotation: dict[str, Any] | None = None  # the source demo's annotation (annotation_from_phases)
     renderer: str = ""  # what rendered the backend's cameras (SimBackend.renderer); images differ between renderers
+    solver: dict[str, Any] = field(default_factory=dict)
+    """What the engine solved with (``SimBackend.solver_settings`` of ``backend_config``: a backend may
+    map the generic ``solver_iterations`` to its own counts); empty if unrecorded."""
 
     def for_backend(self, backend: Any) -> DatasetInfo:
-        """This info naming the backend ``backend`` (a :class:`~momagen.sim_backends.SimBackend`) and
-        the renderer it uses."""
-        return replace(self, backend=backend.name, renderer=str(backend.renderer))
+        """This info naming the backend ``backend`` (a :class:`~momagen.sim_backends.SimBackend`), the
+        renderer it uses and what its solver runs with."""
+        return replace(self, backend=backend.name, renderer=str(backend.renderer),
+                       solver=backend.solver_settings(backend.config))
 
     def env_args(self) -> dict[str, Any]:
         """robomimic's ``env_args``: what is needed to rebuild the environment."""
@@ -333,7 +338,7 @@ class DatasetInfo:
     def attrs(self) -> dict[str, Any]:
         return {"format": FORMAT, "task": self.task, "task_path": self.task_path, "robot": self.robot,
                 "backend": self.backend, "renderer": self.renderer, "grasp_mode": str(self.backend_config.get("grasp_mode", "")),
-                "backend_config": json.dumps(_jsonable(self.backend_config)),
+                "backend_config": json.dumps(_jsonable(self.backend_config)), "solver": json.dumps(_jsonable(self.solver)),
                 "control_hz": float(self.control_hz), "level": self.level, "method": self.method,
                 "seed": int(self.seed), "source_demo": self.source_demo, "config": json.dumps(_jsonable(self.config)),
                 "scene": json.dumps(self.scene), "annotation": json.dumps(self.annotation),
@@ -552,7 +557,7 @@ def _attr_value(v: Any) -> Any:
     return v
 
 
-JSON_ATTRS = ("backend_config", "config", "scene", "env_args", "annotation", "object_names", "joint_names",
+JSON_ATTRS = ("backend_config", "solver", "config", "scene", "env_args", "annotation", "object_names", "joint_names",
               "state_layout")
 
 

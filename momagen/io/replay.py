@@ -145,6 +145,12 @@ def replay_demo(demo: Demo, task: TaskSpec, backend_name: str | None = None, vid
     writer = None
     names = demo.object_names
     with make_backend(backend_name, task.robot, config) as backend:
+        recorded_solver = demo.attrs.get("solver")
+        if recorded_solver and backend_name == demo.attrs.get("backend") and \
+                recorded_solver != backend.solver_settings(config):
+            log.warning("%s:%s was made with solver %s and is replayed with %s (this code maps the settings "
+                        "differently): the replay is not the recording's physics", demo.path, demo.name,
+                        recorded_solver, backend.solver_settings(config))
         backend.load_scene(scene_for_demo(demo))
         q0 = demo.obs.q[0]
         if np.max(np.abs(backend.joint_positions() - q0)) > 1e-6:

@@ -335,6 +335,13 @@ class SimBackend(abc.ABC):
         self.config = config or BackendConfig()
         self._scene: SceneSpec | None = None
 
+    @classmethod
+    def solver_settings(cls, config: BackendConfig) -> dict[str, Any]:
+        """What this backend's engine solves with under ``config``, in the engine's own terms (recorded
+        with datasets as the ``solver`` attribute): a backend may map the generic
+        ``solver_iterations`` to its own counts, and this says what it actually ran."""
+        return {"solver_iterations": config.solver_iterations}
+
     # ---------------------------------------------------------------- lifecycle
     @abc.abstractmethod
     def load_scene(self, scene: SceneSpec) -> None:

@@ -55,6 +55,7 @@ from __future__ import annotations
 import itertools
 import weakref
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -131,6 +132,10 @@ class PyBulletBackend(SimBackend):
     name = "pybullet"
     renderer = "pybullet_tiny"
     exact_restore = False  # contact caches are not part of a state (see the module docstring)
+
+    @classmethod
+    def solver_settings(cls, config: BackendConfig) -> dict[str, Any]:
+        return {"engine": "bullet", "solver": "sequential_impulse", "iterations": config.solver_iterations}
 
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
         super().__init__(robot, config)

@@ -43,7 +43,10 @@ Differences from the PyBullet backend that PhysX imposes (measured in ``demo_roo
   0.55, 1.07 and 2.28 ms, ``benchmarks/bench_core.py``);
 * contacts are those of the last physics step: after a teleport or a restore they are stale until
   the next :meth:`step` (PyBullet re-runs collision detection);
-* the solver is TGS with ``solver_iterations`` position iterations and 1 velocity iteration.
+* the solver is TGS with ``solver_iterations`` position iterations, at most
+  :data:`TGS_POSITION_ITERATIONS_MAX` (:func:`tgs_position_iterations`: TGS converges in far fewer
+  than the PGS solver the generic count was sized for), and 1 velocity iteration;
+  :meth:`SapienBackend.solver_settings` says what ran, and datasets record it (``solver``).
 
 Save and restore: ``PhysxCpuSystem.pack()`` is exact, provided every branch resumes from the
 unpacked blob, so :meth:`save_state` unpacks right after packing (as PyBullet's save rebuilds its
@@ -86,6 +89,26 @@ _GRIP_STIFFNESS = 1.0e5  # assisted grasp drive: N/m and N m/rad (saturating at 
 _GRIP_DAMPING = 1.0e3
 _CONTACT_OFFSET_M = 0.01  # PhysX generates contacts this far before touching (its default)
 _REFRESH_DT_S = 1e-6  # the physics step that brings ray casts and contacts up to date after a teleport
+TGS_POSITION_ITERATIONS_MAX = 32
+"""The most PhysX TGS position iterations a ``solver_iterations`` asks for (:func:`tgs_position_iterations`)."""
+
+
+def tgs_position_iterations(solver_iterations: int) -> int:
+    """PhysX TGS position iterations for the generic ``solver_iterations``, capped at
+    :data:`TGS_POSITION_ITERATIONS_MAX`.
+
+    ``solver_iterations`` was sized for PyBullet's projected Gauss-Seidel solver (generation's 100:
+    fewer let its torso lag and its squeezed objects creep, see ``GenerationConfig``). PhysX's TGS
+    converges in far fewer: with generation's settings, more than 32 change none of these measurably
+    (``results/sapien/NOTES.md``, "Solver iterations"): the side grasp of ``demo_room``'s cup (each
+    finger presses with 58-60 N at 32, 62 N at 100; fingers 0.19 mm into the wall against 0.01;
+    assisted fingers push < 1 N at 32, 8 N at 28 and 32 N at 24); the cup carried while the base
+    drives 1 m and turns 90 degrees (< 1.2 mm of slip in the hand from 16 to 100); the reach test's
+    torso lag (0.003 rad against 0.002); the 4 source demos replaying to success (16 to 100) and
+    pick_cup / tidy_table D0 generation. Each iteration costs about as much as the next: 100 took
+    1.9 ms per control step at 60 Hz, 32 about 0.75 ms. Counts up to the cap (the default 20) are
+    used as given."""
+    return min(int(solver_iterations), TGS_POSITION_ITERATIONS_MAX)
 
 
 @dataclass(frozen=True)
@@ -111,6 +134,11 @@ class SapienBackend(SimBackend):
     name = "sapien"
     renderer: ClassVar[str] = "pybullet_mirror"
     """What renders the cameras: a PyBullet TinyRenderer mirror of the SAPIEN poses."""
+
+    @classmethod
+    def solver_settings(cls, config: BackendConfig) -> dict[str, Any]:
+        return {"engine": "physx", "solver": "tgs", "position_iterations": tgs_position_iterations(config.solver_iterations),
+                "velocity_iterations": 1}
 
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
         super().__init__(robot, config)
@@ -147,7 +175,8 @@ class SapienBackend(SimBackend):
         # Global settings, read when a system is made.
         physx.set_scene_config(gravity=np.array([0.0, 0.0, cfg.gravity], dtype=np.float32), enable_tgs=True,
                                enable_pcm=True, bounce_threshold=2.0, enable_enhanced_determinism=True)
-        physx.set_body_config(solver_position_iterations=cfg.solver_iterations, solver_velocity_iterations=1,
+        physx.set_body_config(solver_position_iterations=tgs_position_iterations(cfg.solver_iterations),
+                              solver_velocity_iterations=1,
                               sleep_threshold=0.0)  # never sleep: see the module docstring
         physx.set_shape_config(contact_offset=_CONTACT_OFFSET_M, rest_offset=0.0)
         system = physx.PhysxCpuSystem()
