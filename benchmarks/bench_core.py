@@ -1,7 +1,7 @@
 """Core timings on one CPU core, printed as one JSON object.
 
     python benchmarks/bench_core.py [--ik-samples 1000] [--seed 0] [--backend pybullet|sapien|pybullet,sapien|all]
-                                    [--backends-only]
+                                    [--backends-only] [--repeats 1] [--tasks pick_cup,tidy_table|all|none]
 
 Keys: ``fk_us`` (one frame, full FK), ``ik_arm_ms_median`` / ``ik_arm_success`` (6-D pose of one
 arm, random reachable targets), ``ik_arm_torso_ms_median`` / ``ik_arm_torso_success``,
@@ -9,9 +9,15 @@ arm, random reachable targets), ``ik_arm_torso_ms_median`` / ``ik_arm_torso_succ
 ``physics_ms_per_control_step`` (demo room, robot moving, 30 Hz), ``render_ms_128`` /
 ``render_ms_256`` (eyes camera, RGB + depth + segmentation, demo room) and
 ``raycast_us_per_ray`` (batches of 1000 rays into the room); ``physics_ms_per_control_step_gen_60hz``
-/ ``_gen_120hz`` with generation's backend settings at the tasks' physics rates. With several
-backends every backend key is prefixed by its name (``sapien.render_ms_128``). Targets (issue 2): single-arm IK
-median <= 2 ms at >= 0.99 success, collision check <= 50 us, physics <= 1 ms per control step.
+/ ``_gen_120hz`` with generation's backend settings at the tasks' physics rates;
+``physics_ms_per_control_step_<task>``: the task's source demo replayed in its own scene with
+generation's settings and the task's (``sim:``: physics rate, grasp mode), the actions of every step
+of the demo, grasps included. ``solver``: what the backend's engine solved with at generation's
+settings (``SimBackend.solver_settings``). Physics timings are repeated ``--repeats`` times, every
+backend and setting timed in turn within one repeat (a loaded machine slows them alike): the key
+holds the median over the repeats, ``<key>_min`` the minimum. With several backends every backend
+key is prefixed by its name (``sapien.render_ms_128``). Targets (issue 2): single-arm IK median <= 2
+ms at >= 0.99 success, collision check <= 50 us, physics <= 1 ms per control step.
 """
 
 from __future__ import annotations
@@ -30,11 +36,14 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from momagen.errors import UnknownNameError  # noqa: E402
+from momagen.io.demos import load_demo  # noqa: E402
+from momagen.io.replay import scene_for_demo  # noqa: E402
 from momagen.planning.collision import CollisionWorld  # noqa: E402
 from momagen.planning.kinematics import Kinematics  # noqa: E402
 from momagen.planning.motion import joint_ramp  # noqa: E402
-from momagen.sim_backends import BackendConfig, available_backends, make_backend  # noqa: E402
+from momagen.sim_backends import BackendConfig, available_backends, backend_class, make_backend  # noqa: E402
 from momagen.tamp.config import GenerationConfig  # noqa: E402
+from momagen.taskspec.task import REPO_TASKS_DIR, load_task  # noqa: E402
 from momagen.world.robot import RobotSpec, load_robot  # noqa: E402
 from momagen.world.scene import load_scene  # noqa: E402
 
@@ -83,24 +92,59 @@ def bench_collision(spec: RobotSpec, world: CollisionWorld, rng: np.random.Gener
     return 1e6 * (time.perf_counter() - t0) / (reps * len(poses))
 
 
-def bench_backend(name: str, spec: RobotSpec, scene, rng: np.random.Generator) -> dict[str, float]:
-    """Physics, render and ray timings of backend ``name`` in ``scene``. Physics with the default
-    settings (60 Hz) and with generation's (:meth:`GenerationConfig.backend_overrides`) at the tasks'
-    physics rates (60 Hz; 120 Hz for put_dishes_away)."""
-    out: dict[str, float] = {}
+def physics_cases(spec: RobotSpec, scene, tasks: list[str]) -> dict[str, tuple]:
+    """``{key suffix: (BackendConfig overrides, scene, actions, q to start from or None)}``: the robot
+    moving in ``scene`` (default settings, and generation's at 60 and 120 Hz), and each task's source
+    demo in its own scene with generation's settings and the task's."""
     q1 = spec.keyframe_q("untucked", (0.3, 0.1, 0.2))
-    settings = {"": {}}
+    q0 = spec.keyframe_q(scene.robot_keyframe, scene.robot_base_xyyaw)
+    ramp = [spec.action_from_q(qq) for qq in joint_ramp(spec, q0, q1, 1.0 / BackendConfig().control_hz, min_steps=150)]
     gen = GenerationConfig().backend_overrides()
-    settings.update({f"_gen_{hz}hz": {**gen, "physics_hz": float(hz)} for hz in (60, 120)})
-    for suffix, overrides in settings.items():
-        with make_backend(name, spec, BackendConfig(**overrides)) as backend:
-            backend.load_scene(scene)
-            q0 = backend.joint_positions()
-            actions = [spec.action_from_q(qq) for qq in joint_ramp(spec, q0, q1, backend.control_dt, min_steps=150)]
-            t0 = time.perf_counter()
-            for a in actions:
-                backend.step(a)
-            out[f"physics_ms_per_control_step{suffix}"] = 1e3 * (time.perf_counter() - t0) / len(actions)
+    cases: dict[str, tuple] = {"": ({}, scene, ramp, None)}
+    cases.update({f"_gen_{hz}hz": ({**gen, "physics_hz": float(hz)}, scene, ramp, None) for hz in (60, 120)})
+    for name in tasks:
+        task = load_task(name)
+        demo = load_demo(task.source_demo, 0)
+        cases[f"_{name}"] = (task.backend_config(**gen).to_dict(), scene_for_demo(demo), list(demo.actions),
+                             demo.obs.q[0])
+    return cases
+
+
+def time_physics(name: str, spec: RobotSpec, case: tuple) -> float:
+    """ms per control step of backend ``name`` stepping the actions of ``case``."""
+    overrides, scene, actions, q0 = case
+    with make_backend(name, spec, BackendConfig(**overrides)) as backend:
+        backend.load_scene(scene)
+        if q0 is not None and np.max(np.abs(backend.joint_positions() - q0)) > 1e-6:
+            backend.set_robot_q(q0)
+        t0 = time.perf_counter()
+        for a in actions:
+            backend.step(a)
+        return 1e3 * (time.perf_counter() - t0) / len(actions)
+
+
+def bench_physics(names: list[str], spec: RobotSpec, scene, tasks: list[str], repeats: int) -> dict[str, dict]:
+    """Physics timings per backend, every backend and case timed in turn within each repeat."""
+    cases = physics_cases(spec, scene, tasks)
+    times: dict[str, dict[str, list[float]]] = {n: {k: [] for k in cases} for n in names}
+    for _ in range(repeats):
+        for suffix, case in cases.items():
+            for name in names:
+                times[name][suffix].append(time_physics(name, spec, case))
+    gen = BackendConfig(**GenerationConfig().backend_overrides())
+    out: dict[str, dict] = {}
+    for name in names:
+        out[name] = {"solver": backend_class(name).solver_settings(gen)}
+        for suffix, ts in times[name].items():
+            out[name][f"physics_ms_per_control_step{suffix}"] = statistics.median(ts)
+            if repeats > 1:
+                out[name][f"physics_ms_per_control_step{suffix}_min"] = min(ts)
+    return out
+
+
+def bench_sensing(name: str, spec: RobotSpec, scene, rng: np.random.Generator) -> dict[str, float]:
+    """Render and ray timings of backend ``name`` in ``scene``."""
+    out: dict[str, float] = {}
     with make_backend(name, spec) as backend:
         backend.load_scene(scene)
         for size in (128, 256):
@@ -129,6 +173,9 @@ def main() -> None:
     parser.add_argument("--backend", default="pybullet",
                         help="simulator backend(s) to time: a name, a comma-separated list, or 'all'")
     parser.add_argument("--backends-only", action="store_true", help="skip the FK, IK and collision timings")
+    parser.add_argument("--repeats", type=int, default=1, help="physics timings: repeats, backends interleaved")
+    parser.add_argument("--tasks", default="all",
+                        help="source demos to time physics on in their scenes: comma-separated, 'all' or 'none'")
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -155,7 +202,11 @@ def main() -> None:
     for name in names:
         if name not in available_backends():
             raise SystemExit(str(UnknownNameError("backend", name, available_backends())))
-    per_backend = {name: bench_backend(name, spec, scene, rng) for name in names}
+    tasks = (sorted(p.parent.name for p in REPO_TASKS_DIR.glob("*/task.yaml")) if args.tasks == "all"
+             else [] if args.tasks == "none" else args.tasks.split(","))
+    per_backend = bench_physics(names, spec, scene, tasks, max(1, args.repeats))
+    for name in names:
+        per_backend[name].update(bench_sensing(name, spec, scene, rng))
     if len(names) == 1:
         out.update(per_backend[names[0]])
     else:
