@@ -452,8 +452,9 @@ class SapienBackend(SimBackend):
             if (body_a is not None and a != body_a) or (body_b is not None and b != body_b):
                 continue
             for point in contact.points:
-                n = sign * np.asarray(point.normal, dtype=float)
-                force = abs(float(np.dot(point.impulse, point.normal))) / dt
+                normal = point.normal  # each read of a point's field copies it out of PhysX
+                n = sign * np.asarray(normal, dtype=float)
+                force = abs(float(np.dot(point.impulse, normal))) / dt
                 sep = float(point.separation)
                 # The point sits on the second body's surface; move it onto body A's.
                 pos = np.asarray(point.position, dtype=float) + (n * sep if sign > 0 else 0.0)
