@@ -96,7 +96,9 @@ class GenerationConfig:
     all 5 succeed with 60. A control step in tidy_table's
     room costs 0.7 ms with 20 and 1.6 ms with 100. Source demos must be recorded with the value
     used here: how an assisted grasp seats the object differs (the pan sits 13 mm higher in the
-    hand with 100 than with 20), and the contact poses carry that over."""
+    hand with 100 than with 20), and the contact poses carry that over. The count is PyBullet's
+    (PGS); SAPIEN runs at most 32 PhysX TGS position iterations for it
+    (``sapien_backend.tgs_position_iterations``; datasets record what ran as ``solver``)."""
 
     def backend_name(self, cli: str | None = None) -> str:
         """The backend to run: ``cli`` (the ``--backend`` flag) if given, else this config's
