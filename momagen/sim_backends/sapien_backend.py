@@ -238,6 +238,7 @@ class SapienBackend(SimBackend):
         # The fingers' drive gains as PhysX holds them, set again with each new force limit.
         self._finger_gains = {k: (self._joints[k].stiffness, self._joints[k].damping)
                               for pos in self._finger_pos.values() for k in pos}
+        self._finger_force: dict[int, float] = {}  # the force limit last given to each finger's drive
 
     # ---------------------------------------------------------------- stepping
     def _prepare_action_map(self) -> None:
@@ -245,6 +246,7 @@ class SapienBackend(SimBackend):
         super()._prepare_action_map()
         spec = self.robot
         self._max_step = spec.velocity_limits() / self.config.joint_gain_per_s
+        self._min_step = -self._max_step
         self._gripper_cmd = {side: -1.0 for side in spec.arms}
         g = spec.gripper
         self._close_sign = 1.0 if g.open >= g.closed else -1.0  # +1 when opening increases a finger joint
@@ -289,6 +291,7 @@ class SapienBackend(SimBackend):
         self._tiny_step()
         self.system.unpack(blob)
         self._stale, self._contact_dt = False, _REFRESH_DT_S
+        self._finger_force = {}  # set them again, whatever the blob holds
 
     def _refresh(self) -> None:
         """Bring ray casts and contacts up to date after a teleport, without changing the state.
@@ -303,6 +306,7 @@ class SapienBackend(SimBackend):
         self._tiny_step()
         self.system.unpack(blob)
         self._stale, self._contact_dt = False, _REFRESH_DT_S
+        self._finger_force = {}
 
     def _centre_fingers(self, q: np.ndarray) -> None:
         """Keep the two fingers of a closing parallel gripper symmetric, as PyBullet's gear constraint
@@ -316,9 +320,11 @@ class SapienBackend(SimBackend):
                 continue
             shift = 0.0
             if self._gripper_cmd[side] > -1.0:  # closing or holding: centre (opening needs no help)
-                shift = float(np.clip(_CENTRING_N_PER_M * (q[pos[0]] - q[pos[1]]) * self._close_sign, -force, force))
+                shift = float(min(force, max(-force, _CENTRING_N_PER_M * (q[pos[0]] - q[pos[1]]) * self._close_sign)))
             for k, f in zip(pos, (force + shift, force - shift)):
-                self._joints[k].set_drive_properties(*self._finger_gains[k], f, "force")
+                if self._finger_force.get(k) != f:  # an open gripper's stay the same step after step
+                    self._joints[k].set_drive_properties(*self._finger_gains[k], f, "force")
+                    self._finger_force[k] = f
 
     def _send_targets(self, clip: bool = False, q: np.ndarray | None = None) -> None:
         """Drive targets: the joint targets, or with ``clip`` no further from the current position
@@ -327,7 +333,7 @@ class SapienBackend(SimBackend):
         targets = self._targets
         if clip:
             q = self.joint_positions() if q is None else q
-            targets = q + np.clip(targets - q, -self._max_step, self._max_step)
+            targets = q + np.minimum(np.maximum(targets - q, self._min_step), self._max_step)
         for joint, target in zip(self._joints, targets.tolist()):
             joint.set_drive_target(target)
 
