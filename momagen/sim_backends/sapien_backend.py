@@ -38,9 +38,9 @@ Differences from the PyBullet backend that PhysX imposes (measured in ``demo_roo
   of ``spinning / friction``;
 * ``sleep_after_s`` is not honoured: PhysX sleeping is off, because its sleep state is not part of
   ``pack()`` and a restored run then differs (2 mm after 20 steps of squeezing the cup); every
-  body is simulated every step (0.65 ms per control step in ``demo_room`` at 60 Hz with the robot
-  moving, 0.86 ms with generation's settings (32 TGS position iterations, see below), 1.64 ms with
-  those at 120 Hz; PyBullet 0.59, 1.01 and 1.98 ms; before the iteration cap SAPIEN took 1.96 and
+  body is simulated every step (0.61 ms per control step in ``demo_room`` at 60 Hz with the robot
+  moving, 0.84 ms with generation's settings (32 TGS position iterations, see below), 1.48 ms with
+  those at 120 Hz; PyBullet 0.52, 0.96 and 1.82 ms; before the iteration cap SAPIEN took 1.96 and
   4.5 ms with generation's settings; ``benchmarks/bench_core.py``, medians of 5 interleaved repeats);
 * contacts are those of the last physics step: after a teleport or a restore they are stale until
   the next :meth:`step` (PyBullet re-runs collision detection);
