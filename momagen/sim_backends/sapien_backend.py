@@ -38,12 +38,16 @@ Differences from the PyBullet backend that PhysX imposes (measured in ``demo_roo
   of ``spinning / friction``;
 * ``sleep_after_s`` is not honoured: PhysX sleeping is off, because its sleep state is not part of
   ``pack()`` and a restored run then differs (2 mm after 20 steps of squeezing the cup); every
-  body is simulated every step (0.71 ms per control step in ``demo_room`` at 60 Hz with the robot
-  moving, 1.96 ms with generation's 100 solver iterations, 4.5 ms with those at 120 Hz; PyBullet
-  0.55, 1.07 and 2.28 ms, ``benchmarks/bench_core.py``);
+  body is simulated every step (0.61 ms per control step in ``demo_room`` at 60 Hz with the robot
+  moving, 0.84 ms with generation's settings (32 TGS position iterations, see below), 1.48 ms with
+  those at 120 Hz; PyBullet 0.52, 0.96 and 1.82 ms; before the iteration cap SAPIEN took 1.96 and
+  4.5 ms with generation's settings; ``benchmarks/bench_core.py``, medians of 5 interleaved repeats);
 * contacts are those of the last physics step: after a teleport or a restore they are stale until
   the next :meth:`step` (PyBullet re-runs collision detection);
-* the solver is TGS with ``solver_iterations`` position iterations and 1 velocity iteration.
+* the solver is TGS with ``solver_iterations`` position iterations, at most
+  :data:`TGS_POSITION_ITERATIONS_MAX` (:func:`tgs_position_iterations`: TGS converges in far fewer
+  than the PGS solver the generic count was sized for), and 1 velocity iteration;
+  :meth:`SapienBackend.solver_settings` says what ran, and datasets record it (``solver``).
 
 Save and restore: ``PhysxCpuSystem.pack()`` is exact, provided every branch resumes from the
 unpacked blob, so :meth:`save_state` unpacks right after packing (as PyBullet's save rebuilds its
@@ -86,6 +90,26 @@ _GRIP_STIFFNESS = 1.0e5  # assisted grasp drive: N/m and N m/rad (saturating at 
 _GRIP_DAMPING = 1.0e3
 _CONTACT_OFFSET_M = 0.01  # PhysX generates contacts this far before touching (its default)
 _REFRESH_DT_S = 1e-6  # the physics step that brings ray casts and contacts up to date after a teleport
+TGS_POSITION_ITERATIONS_MAX = 32
+"""The most PhysX TGS position iterations a ``solver_iterations`` asks for (:func:`tgs_position_iterations`)."""
+
+
+def tgs_position_iterations(solver_iterations: int) -> int:
+    """PhysX TGS position iterations for the generic ``solver_iterations``, capped at
+    :data:`TGS_POSITION_ITERATIONS_MAX`.
+
+    ``solver_iterations`` was sized for PyBullet's projected Gauss-Seidel solver (generation's 100:
+    fewer let its torso lag and its squeezed objects creep, see ``GenerationConfig``). PhysX's TGS
+    converges in far fewer: with generation's settings, more than 32 change none of these measurably
+    (``results/sapien/NOTES.md``, "Solver iterations"): the side grasp of ``demo_room``'s cup (each
+    finger presses with 58-60 N at 32, 62 N at 100; fingers 0.19 mm into the wall against 0.01;
+    assisted fingers push < 1 N at 32, 8 N at 28 and 32 N at 24); the cup carried while the base
+    drives 1 m and turns 90 degrees (< 1.2 mm of slip in the hand from 16 to 100); the reach test's
+    torso lag (0.003 rad against 0.002); the 4 source demos replaying to success (16 to 100) and
+    pick_cup / tidy_table D0 generation. Each iteration costs about as much as the next: 100 took
+    1.9 ms per control step at 60 Hz, 32 about 0.75 ms. Counts up to the cap (the default 20) are
+    used as given."""
+    return min(int(solver_iterations), TGS_POSITION_ITERATIONS_MAX)
 
 
 @dataclass(frozen=True)
@@ -111,6 +135,11 @@ class SapienBackend(SimBackend):
     name = "sapien"
     renderer: ClassVar[str] = "pybullet_mirror"
     """What renders the cameras: a PyBullet TinyRenderer mirror of the SAPIEN poses."""
+
+    @classmethod
+    def solver_settings(cls, config: BackendConfig) -> dict[str, Any]:
+        return {"engine": "physx", "solver": "tgs", "position_iterations": tgs_position_iterations(config.solver_iterations),
+                "velocity_iterations": 1}
 
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
         super().__init__(robot, config)
@@ -147,7 +176,8 @@ class SapienBackend(SimBackend):
         # Global settings, read when a system is made.
         physx.set_scene_config(gravity=np.array([0.0, 0.0, cfg.gravity], dtype=np.float32), enable_tgs=True,
                                enable_pcm=True, bounce_threshold=2.0, enable_enhanced_determinism=True)
-        physx.set_body_config(solver_position_iterations=cfg.solver_iterations, solver_velocity_iterations=1,
+        physx.set_body_config(solver_position_iterations=tgs_position_iterations(cfg.solver_iterations),
+                              solver_velocity_iterations=1,
                               sleep_threshold=0.0)  # never sleep: see the module docstring
         physx.set_shape_config(contact_offset=_CONTACT_OFFSET_M, rest_offset=0.0)
         system = physx.PhysxCpuSystem()
@@ -165,6 +195,12 @@ class SapienBackend(SimBackend):
         self._ids = dict(self._mirror.body_ids)
         self._id_names = {i: n for n, i in self._ids.items()} | {ROBOT_ID: self.robot.name}
         self._setup_joints()
+        # (body, link) names of every PhysX component, looked up by the component itself (SAPIEN hands
+        # out the same Python object for a component as long as it is referenced, as here).
+        self._component_names: dict[Any, tuple[str, str]] = {
+            link: (self.robot.name, link.name) for link in self._links.values()}
+        self._component_names.update({c: (c.entity.name, c.entity.name) for c in self._components.values()})
+        self._dynamic_components = {self._components[n]: n for n in self._dynamic}
         self._grips = {}
         self._scene = scene
         self._scene_token = next(_SCENE_TOKENS)
@@ -196,8 +232,13 @@ class SapienBackend(SimBackend):
             joint.set_drive_properties(damping * gain, damping * (1.0 - gain / cfg.physics_hz), force, "force")
             joint.set_max_velocity(urdf.velocity)
         self._finger_links = {side: [self._links[link] for link in arm.finger_links] for side, arm in spec.arms.items()}
+        self._finger_link_names = {side: {link: link.name for link in links} for side, links in self._finger_links.items()}
         self._finger_pos = {side: [spec.joint_names.index(j) for j in arm.gripper_joints]
                             for side, arm in spec.arms.items()}
+        # The fingers' drive gains as PhysX holds them, set again with each new force limit.
+        self._finger_gains = {k: (self._joints[k].stiffness, self._joints[k].damping)
+                              for pos in self._finger_pos.values() for k in pos}
+        self._finger_force: dict[int, float] = {}  # the force limit last given to each finger's drive
 
     # ---------------------------------------------------------------- stepping
     def _prepare_action_map(self) -> None:
@@ -205,6 +246,7 @@ class SapienBackend(SimBackend):
         super()._prepare_action_map()
         spec = self.robot
         self._max_step = spec.velocity_limits() / self.config.joint_gain_per_s
+        self._min_step = -self._max_step
         self._gripper_cmd = {side: -1.0 for side in spec.arms}
         g = spec.gripper
         self._close_sign = 1.0 if g.open >= g.closed else -1.0  # +1 when opening increases a finger joint
@@ -222,8 +264,9 @@ class SapienBackend(SimBackend):
             for side in [s for s in self._grips if self._gripper_cmd[s] <= 0.0]:
                 self._release(side)
         for _ in range(self.config.substeps):
-            self._send_targets(clip=True)
-            self._centre_fingers()
+            q = self.joint_positions()
+            self._send_targets(clip=True, q=q)
+            self._centre_fingers(q)
             self.system.step()
         self._step_count += 1
         self._stale, self._contact_dt = False, 1.0 / self.config.physics_hz
@@ -248,6 +291,7 @@ class SapienBackend(SimBackend):
         self._tiny_step()
         self.system.unpack(blob)
         self._stale, self._contact_dt = False, _REFRESH_DT_S
+        self._finger_force = {}  # set them again, whatever the blob holds
 
     def _refresh(self) -> None:
         """Bring ray casts and contacts up to date after a teleport, without changing the state.
@@ -262,44 +306,58 @@ class SapienBackend(SimBackend):
         self._tiny_step()
         self.system.unpack(blob)
         self._stale, self._contact_dt = False, _REFRESH_DT_S
+        self._finger_force = {}
 
-    def _centre_fingers(self) -> None:
+    def _centre_fingers(self, q: np.ndarray) -> None:
         """Keep the two fingers of a closing parallel gripper symmetric, as PyBullet's gear constraint
         does: the finger further open pushes harder by ``_CENTRING_N_PER_M`` times the asymmetry, the
         other softer by as much (total squeeze unchanged). A PhysX fixed tendon on ``q1 - q2`` was
         tried and does not do it: the squeezed cup of the grasp test still drifts until one finger
         rests on its open limit, and the squeeze falls to 30 N."""
         force = self.robot.gripper.max_force
-        q = self.joint_positions()
         for side, pos in self._finger_pos.items():
             if len(pos) != 2:
                 continue
             shift = 0.0
             if self._gripper_cmd[side] > -1.0:  # closing or holding: centre (opening needs no help)
-                shift = float(np.clip(_CENTRING_N_PER_M * (q[pos[0]] - q[pos[1]]) * self._close_sign, -force, force))
+                shift = float(min(force, max(-force, _CENTRING_N_PER_M * (q[pos[0]] - q[pos[1]]) * self._close_sign)))
             for k, f in zip(pos, (force + shift, force - shift)):
-                joint = self._joints[k]
-                joint.set_drive_properties(joint.stiffness, joint.damping, f, "force")
+                if self._finger_force.get(k) != f:  # an open gripper's stay the same step after step
+                    self._joints[k].set_drive_properties(*self._finger_gains[k], f, "force")
+                    self._finger_force[k] = f
 
-    def _send_targets(self, clip: bool = False) -> None:
-        """Drive targets: the joint targets, or with ``clip`` no further from the current position than
-        the velocity limit over the gain, so that the drive asks for at most the limit."""
+    def _send_targets(self, clip: bool = False, q: np.ndarray | None = None) -> None:
+        """Drive targets: the joint targets, or with ``clip`` no further from the current position
+        (``q``, read here if not given) than the velocity limit over the gain, so that the drive asks
+        for at most the limit."""
         targets = self._targets
         if clip:
-            q = self.joint_positions()
-            targets = q + np.clip(targets - q, -self._max_step, self._max_step)
+            q = self.joint_positions() if q is None else q
+            targets = q + np.minimum(np.maximum(targets - q, self._min_step), self._max_step)
         for joint, target in zip(self._joints, targets.tolist()):
             joint.set_drive_target(target)
 
     # ---------------------------------------------------------------- grasping
     def _touched_by_all_fingers(self, side: str) -> str | None:
-        """The dynamic body every finger link of ``side`` touches (largest total normal force wins)."""
-        fingers = {link.name for link in self._finger_links[side]}
-        touching: dict[str, dict[str, float]] = {f: {} for f in fingers}
-        for c in self.contacts(self.robot.name):
-            if c.link_a in fingers and c.body_b in self._dynamic and c.distance <= _TOUCH_TOLERANCE_M:
-                per = touching[c.link_a]
-                per[c.body_b] = per.get(c.body_b, 0.0) + c.normal_force
+        """The dynamic body every finger link of ``side`` touches (largest total normal force wins).
+
+        The finger-body pairs of :meth:`contacts` (``distance`` and ``normal_force`` computed alike),
+        read without building every contact of the robot: this runs twice per recorded step."""
+        fingers, dynamic = self._finger_link_names[side], self._dynamic_components
+        touching: dict[str, dict[str, float]] = {f: {} for f in fingers.values()}
+        self._refresh()
+        dt = self._contact_dt
+        for contact in self.system.get_contacts():
+            c0, c1 = contact.bodies
+            if c0 in fingers and c1 in dynamic:
+                per, obj = touching[fingers[c0]], dynamic[c1]
+            elif c1 in fingers and c0 in dynamic:
+                per, obj = touching[fingers[c1]], dynamic[c0]
+            else:
+                continue
+            for point in contact.points:
+                if float(point.separation) <= _TOUCH_TOLERANCE_M:
+                    per[obj] = per.get(obj, 0.0) + abs(float(np.dot(point.impulse, point.normal))) / dt
         common = set.intersection(*(set(t) for t in touching.values()))
         if not common:
             return None
@@ -377,6 +435,9 @@ class SapienBackend(SimBackend):
 
     def _names(self, component: Any) -> tuple[str, str]:
         """(body, link) names of a PhysX component: the robot and a URDF link, or a scene body twice."""
+        names = self._component_names.get(component)
+        if names is not None:
+            return names
         if isinstance(component, self._physx.PhysxArticulationLinkComponent):
             return self.robot.name, component.name
         name = component.entity.name
@@ -398,8 +459,9 @@ class SapienBackend(SimBackend):
             if (body_a is not None and a != body_a) or (body_b is not None and b != body_b):
                 continue
             for point in contact.points:
-                n = sign * np.asarray(point.normal, dtype=float)
-                force = abs(float(np.dot(point.impulse, point.normal))) / dt
+                normal = point.normal  # each read of a point's field copies it out of PhysX
+                n = sign * np.asarray(normal, dtype=float)
+                force = abs(float(np.dot(point.impulse, normal))) / dt
                 sep = float(point.separation)
                 # The point sits on the second body's surface; move it onto body A's.
                 pos = np.asarray(point.position, dtype=float) + (n * sep if sign > 0 else 0.0)
