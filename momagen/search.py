@@ -68,6 +68,7 @@ from momagen.io.demos import (
     scene_to_dict,
 )
 from momagen.io.outdir import check_target, claim
+from momagen.io.provenance import combined_commits
 from momagen.io.replay import replay_demo
 from momagen.obs import CAMERAS, MODALITIES, VOXEL_M, RenderSettings, check_cameras, render_group
 from momagen.sim_backends import BackendConfig, available_backends, backend_class
@@ -275,6 +276,8 @@ def main(argv: list[str] | None = None) -> int:
                 writer.truncate(point.demos)
                 stats.replay_log(point.entries)
                 stats.earlier_s = point.earlier_s
+                if point.commit is not None:
+                    stats.commit = combined_commits([point.commit, stats.commit])
         failed_writer = None
         if args.keep_failed:
             with writing(failed):

@@ -24,8 +24,8 @@ from momagen.io.demos import T_from_pose7, load_demo
 from momagen.io.replay import scene_for_demo, task_for_demo
 from momagen.obs import VOXEL_M, RenderSettings, StateRenderer, fuse, read_states, render_dataset, voxel_representatives
 from momagen.obs import dataset as obs_dataset
-from momagen.obs.pointcloud import farthest_points
 from momagen.obs.dataset import main
+from momagen.obs.pointcloud import farthest_points
 from momagen.taskspec.task import DEFAULT_POINTCLOUD_CROP, load_task
 from momagen.world.bodies import Shape
 

@@ -4,6 +4,7 @@ synthetic stats for the partial-grid and claim logic."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +21,7 @@ from momagen.evaluation.report import (
     CellData,
     TaskDiversity,
     arrival_steps,
+    bootstrap_interval,
     circular_std,
     claim_baselines,
     claim_diversity,
@@ -31,6 +33,7 @@ from momagen.evaluation.report import (
     load_cells,
     pca,
     success_table,
+    visibility_table,
     write_report,
 )
 from momagen.tamp.tree import COMPONENTS, FAILURES
@@ -84,7 +87,8 @@ def test_report_from_a_grid_writes_every_file(grid_report):
     page = (out / "index.html").read_text()
     assert all(f"src='{name}'" in page for name in (*FIGURES, "diversity_pick_cup.png"))
     md = (out / "report.md").read_text()
-    assert "| D0 | momagen | 1.00 |" in md or "| D0 | momagen | 0.50 |" in md or "| D0 | momagen | 0.00 |" in md
+    # ours with its interval, then the paper's Table 2 value (pick_cup D0: 0.86)
+    assert re.search(r"\| D0 \| momagen \| (1\.00|0\.50|0\.00) \[\d\.\d\d, \d\.\d\d\] \| 0\.86 \|", md), md
     assert "## How the data was made" in md and "Grasps: " in md  # the grasp model of every cell is stated
     assert md.count("*not enough data*") + md.count("*holds*") + md.count("*does not hold*") == 4
     rows = (out / "diversity.csv").read_text().splitlines()
@@ -120,13 +124,38 @@ def test_partial_grid_shows_missing_cells_as_dashes(tmp_path):
     cells, notes = load_cells(tmp_path)
     assert len(cells) == 3 and any("bench_line.json" in n for n in notes)
     table = success_table(cells)
-    assert table.header == ["level", "method", "pick_cup", "tidy_table"]
-    assert table.rows == [["D0", "momagen", "0.50", MISSING], ["D0", "momagen_no_vis", MISSING, "0.50"],
-                          ["D2", "momagen", MISSING, "0.00"]]
+    assert table.header == ["level", "method", "pick_cup", "pick_cup (paper)", "tidy_table", "tidy_table (paper)"]
+    # 5/10 and 0/10 with their 95% Wilson intervals, beside the paper's Table 2
+    assert table.rows == [["D0", "momagen", "0.50 [0.24, 0.76]", "0.86", MISSING, "0.80"],
+                          ["D0", "momagen_no_vis", MISSING, "0.97", "0.50 [0.24, 0.76]", "0.74"],
+                          ["D2", "momagen", MISSING, "0.47", "0.00 [0.00, 0.28]", "0.22"]]
     out = write_report(tmp_path)
     for name in (*FIGURES, *CSVS):
         assert (out / name).stat().st_size > 0, name
-    assert "| D2 | momagen | – | – |" in (out / "report.md").read_text()  # visibility without a success
+    assert "| D2 | momagen | – | 0.94 | – | 0.79 |" in (out / "report.md").read_text()  # visibility without a success
+
+
+def test_every_table_of_rates_carries_the_papers_numbers_and_intervals(tmp_path):
+    cells = [CellData(make_stats("put_dishes_away", "D0", "skillmimicgen", attempts=20, successes=20, visibility=0.7)),
+             CellData(make_stats("put_dishes_away", "D1", "skillmimicgen", attempts=20, successes=3, visibility=0.5)),
+             CellData(make_stats("put_dishes_away", "D0", "mimicgen", attempts=20, successes=10))]
+    success, visibility = success_table(cells), visibility_table(cells)
+    for table in (success, visibility):
+        assert table.header == ["level", "method", "put_dishes_away", "put_dishes_away (paper)"]
+    rows = {(r[0], r[1]): r[2:] for r in success.rows}
+    assert rows[("D0", "skillmimicgen")] == ["1.00 [0.84, 1.00]", "0.38"]
+    assert rows[("D1", "skillmimicgen")][1] == "0.00"  # the paper's baselines succeed nowhere at D1
+    assert rows[("D0", "mimicgen")][1] == MISSING  # the paper has no plain MimicGen row
+    vis = {(r[0], r[1]): r[2:] for r in visibility.rows}
+    assert vis[("D0", "skillmimicgen")] == ["0.70 [0.70, 0.70]", "0.71"]  # equal values: a point interval
+    assert vis[("D1", "skillmimicgen")][1] == MISSING
+
+
+def test_bootstrap_interval_contains_the_mean_and_is_reproducible():
+    values = [1.0, 0.9, 0.2, 0.95, 0.6, 0.8]
+    lo, hi = bootstrap_interval(values)
+    assert lo < float(np.mean(values)) < hi and (lo, hi) == bootstrap_interval(values)
+    assert bootstrap_interval([0.5]) is None
 
 
 def test_empty_folder_is_a_user_error(tmp_path):
@@ -216,3 +245,17 @@ def test_arrival_is_the_earliest_pregrasp_step_of_each_phase():
                              {"type": "coordinated", "left": {"mp_end_step": 400}, "right": {"mp_end_step": 380}}]}
     assert arrival_steps(annotation, 1000) == [120, 380]
     assert arrival_steps(None, 10) == []
+
+
+def test_cells_of_different_commits_are_refused_and_one_commit_is_printed(tmp_path):
+    for method, commit in (("momagen", "aaaaaaaaaaaa"), ("momagen_no_vis", "aaaaaaaaaaaa")):
+        s = make_stats("pick_cup", "D0", method) | {"commit": commit}
+        (tmp_path / f"pick_cup_D0_{method}.json").write_text(json.dumps(s))
+    md = (write_report(tmp_path) / "report.md").read_text()
+    assert "measured at commit `aaaaaaaaaaaa`" in md
+    # the two methods' synthetic attempt logs are identical: the report says they are one measurement
+    assert "`momagen` and `momagen_no_vis` gave the same outcome" in md
+    s = make_stats("tidy_table", "D0", "momagen") | {"commit": "bbbbbbbbbbbb"}
+    (tmp_path / "tidy_table_D0_momagen.json").write_text(json.dumps(s))
+    with pytest.raises(MomagenError, match="different code .*aaaaaaaaaaaa.*bbbbbbbbbbbb"):
+        write_report(tmp_path, tmp_path / "again")

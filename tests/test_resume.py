@@ -44,7 +44,7 @@ def assert_same_run(a: Path, b: Path) -> None:
     sa, sb = (json.loads((r / "stats.json").read_text()) for r in (a, b))
     for key in ("attempts", "successes", "success_rate", "failures", "visibility_nav", "seed"):
         assert sa[key] == sb[key], key
-    strip = [[{k: v for k, v in e.items() if k != "seconds"} for e in s["attempt_log"]] for s in (sa, sb)]
+    strip = [[{k: v for k, v in e.items() if k not in ("seconds", "parts")} for e in s["attempt_log"]] for s in (sa, sb)]
     assert strip[0] == strip[1]
 
 

@@ -50,6 +50,7 @@ from typing import IO
 from momagen.cli import ArgumentParser, die_with_parent, index
 from momagen.errors import MomagenError, UnknownNameError
 from momagen.io.outdir import claim
+from momagen.io.provenance import NOT_RECORDED, combined_commits
 from momagen.tamp.methods import METHODS
 from momagen.tamp.tree import COMPONENTS, FAILURES, PARTS
 from momagen.taskspec.levels import LEVELS
@@ -161,7 +162,8 @@ def merge_stats(parts: Sequence[dict]) -> dict:
     if len(modes) > 1:
         raise ValueError(f"the parts of one cell were made with different grasp modes: {sorted(map(str, modes))}")
     return {"task": first["task"], "level": first["level"], "method": first["method"], "backend": first.get("backend"),
-            "renderer": first.get("renderer"), "grasp_mode": first.get("grasp_mode"), "seed": first["seed"],
+            "renderer": first.get("renderer"), "grasp_mode": first.get("grasp_mode"),
+            "commit": combined_commits([p.get("commit", NOT_RECORDED) for p in parts]), "seed": first["seed"],
             "attempts": attempts, "successes": successes,
             "success_rate": successes / attempts if attempts else 0.0,
             "visibility_nav": {"mean": _mean(per_demo), "per_demo": per_demo},

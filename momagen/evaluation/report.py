@@ -45,10 +45,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import ConvexHull, QhullError  # noqa: E402
+from scipy.stats import binomtest, bootstrap  # noqa: E402
 
 from momagen.cli import ArgumentParser  # noqa: E402
 from momagen.errors import MomagenError  # noqa: E402
+from momagen.evaluation import paper  # noqa: E402
+from momagen.evaluation.paper import paper_value  # noqa: E402
 from momagen.io.demos import list_demos, load_demo  # noqa: E402
+from momagen.io.provenance import NOT_RECORDED  # noqa: E402
 from momagen.tamp.tree import COMPONENTS, FAILURES  # noqa: E402
 from momagen.taskspec.levels import LEVELS
 from momagen.taskspec.task import load_task  # noqa: E402
@@ -222,29 +226,72 @@ def grid_axes(cells: Sequence[CellData]) -> tuple[list[str], list[str], dict[str
     return tasks, levels, per_level
 
 
-def paper_table(cells: Sequence[CellData], title: str, value, note: str = "") -> Table:
-    """Rows (level, method), columns task, as the paper's Tables 2 and 3; ``value(stats)`` gives a cell's text."""
+def paper_table(cells: Sequence[CellData], title: str, value, paper: dict, note: str = "") -> Table:
+    """Rows (level, method), columns task, as the paper's Tables 2 and 3: per task ``value(stats)`` (a
+    cell's text) and the paper's number from ``paper`` (:mod:`momagen.evaluation.paper`) beside it."""
     by_key = {c.key: c.stats for c in cells}
     tasks, levels, per_level = grid_axes(cells)
-    rows = [[lv, m] + [value(by_key[(t, lv, m)]) if (t, lv, m) in by_key else MISSING for t in tasks]
+    rows = [[lv, m, *(text for t in tasks for text in (
+                value(by_key[(t, lv, m)]) if (t, lv, m) in by_key else MISSING, fmt(paper_value(paper, t, lv, m))))]
             for lv in levels for m in per_level[lv]]
-    return Table(title, ["level", "method", *tasks], rows, note)
+    return Table(title, ["level", "method", *(h for t in tasks for h in (t, f"{t} (paper)"))], rows, note)
+
+
+def wilson_interval(successes: int, attempts: int) -> tuple[float, float] | None:
+    """The 95% Wilson score interval of a success rate (scipy's), or None without attempts."""
+    if attempts < 1:
+        return None
+    ci = binomtest(int(successes), int(attempts)).proportion_ci(0.95, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def bootstrap_interval(values: Sequence[float]) -> tuple[float, float] | None:
+    """A 95% percentile-bootstrap interval of a mean (scipy's, 2000 resamples, seeded: the report is
+    the same every time), or None for fewer than two values; equal values give that value twice."""
+    x = np.asarray([v for v in values if v is not None and not math.isnan(v)], float)
+    if len(x) < 2:
+        return None
+    if np.all(x == x[0]):
+        return float(x[0]), float(x[0])
+    ci = bootstrap((x,), np.mean, confidence_level=0.95, n_resamples=2000, method="percentile",
+                   random_state=np.random.default_rng(0)).confidence_interval
+    return float(ci.low), float(ci.high)
+
+
+def with_interval(value: float | None, interval: tuple[float, float] | None) -> str:
+    text = fmt(value)
+    return text if interval is None or text == MISSING else f"{text} [{interval[0]:.2f}, {interval[1]:.2f}]"
+
+
+def success_text(stats: dict) -> str:
+    return with_interval(stats["success_rate"], wilson_interval(stats["successes"], stats["attempts"]))
 
 
 def success_table(cells: Sequence[CellData]) -> Table:
-    return paper_table(cells, "Generation success rate (paper Table 2)", lambda s: fmt(s["success_rate"]),
-                       "Successful attempts / attempts; the attempts per cell are in cells.csv.")
+    return paper_table(cells, "Generation success rate (paper Table 2)", success_text, paper.SUCCESS,
+                       "Successful attempts / attempts with its 95% Wilson interval; the attempts per cell are in "
+                       "cells.csv. The paper's columns are its Table 2 (its baselines are 0 at D1 and D2); – where it "
+                       "has no number.")
+
+
+def visibility_values(stats: dict) -> list[float]:
+    return [v for v in stats["visibility_nav"].get("per_demo", []) if v is not None and not math.isnan(v)]
 
 
 def visibility_mean(stats: dict) -> float | None:
-    vis = [v for v in stats["visibility_nav"].get("per_demo", []) if v is not None and not math.isnan(v)]
+    vis = visibility_values(stats)
     return float(np.mean(vis)) if vis else None
 
 
+def visibility_text(stats: dict) -> str:
+    return with_interval(visibility_mean(stats), bootstrap_interval(visibility_values(stats)))
+
+
 def visibility_table(cells: Sequence[CellData]) -> Table:
-    return paper_table(cells, "Target visibility during navigation (paper Table 3)", lambda s: fmt(visibility_mean(s)),
+    return paper_table(cells, "Target visibility during navigation (paper Table 3)", visibility_text, paper.VISIBILITY,
                        "Mean over successful demos of the share of navigation frames whose eyes segmentation shows the "
-                       "target; – where a cell has no successful demo.")
+                       "target, with a 95% bootstrap interval of the mean; – where a cell has no successful demo. The "
+                       "paper's columns are its Table 3.")
 
 
 def grasp_mode(stats: dict) -> str:
@@ -271,9 +318,51 @@ def cells_table(cells: Sequence[CellData]) -> Table:
             s, n = by_key[key].stats, len(by_key[key].datasets)
             rows.append([*key, grasp_mode(s), str(s["attempts"]), str(s["successes"]), fmt(s["success_rate"], 4),
                          fmt(visibility_mean(s), 4), fmt(s["time"].get("total_s"), 1), fmt(s["time"].get("per_success_s"), 1),
-                         str(n)])
+                         str(n), commit_of(s)])
     return Table("Cells", ["task", "level", "method", "grasp_mode", "attempts", "successes", "success_rate", "visibility_nav",
-                           "process_s", "s_per_success", "datasets"], rows)
+                           "process_s", "s_per_success", "datasets", "commit"], rows)
+
+
+def same_attempts_notes(cells: Sequence[CellData]) -> list[str]:
+    """A line for every two methods of one (task, level) whose attempts came out the same, attempt
+    for attempt (success, failure class, steps and visibility of each index): their numbers are one
+    measurement, not two agreeing ones."""
+    by_cell: dict[tuple[str, str], dict[str, dict]] = defaultdict(dict)
+    for c in cells:
+        log = {e["attempt"]: (e["success"], e["failure"], e.get("steps"), e.get("visibility_nav"))
+               for e in c.stats.get("attempt_log", [])}
+        if log:
+            by_cell[c.key[:2]][c.key[2]] = log
+    notes = []
+    for (task, level), logs in by_cell.items():
+        methods = ordered(logs, registry_methods())
+        for i, a in enumerate(methods):
+            for b in methods[i + 1:]:
+                if logs[a] == logs[b]:
+                    notes.append(f"{task} {level}: `{a}` and `{b}` gave the same outcome, steps and visibility on "
+                                 f"each of their {len(logs[a])} attempts: what tells them apart never changed a "
+                                 "choice of the search there (e.g. a visibility constraint that every chosen "
+                                 "candidate met anyway), so their two numbers are one measurement.")
+    return notes
+
+
+def commit_of(stats: dict) -> str:
+    return str(stats.get("commit") or NOT_RECORDED)
+
+
+def one_commit(cells: Sequence[CellData]) -> str:
+    """The commit every cell was measured at; a report over cells of different code is refused (a
+    number is only comparable with numbers of the same code), naming each commit and its cells."""
+    by_commit: dict[str, list[str]] = defaultdict(list)
+    for c in cells:
+        by_commit[commit_of(c.stats)].append("/".join(c.key))
+    if len(by_commit) == 1 and " + " not in next(iter(by_commit)):
+        return next(iter(by_commit))
+    listing = "; ".join(f"{commit}: {', '.join(keys[:4])}{' ...' if len(keys) > 4 else ''} ({len(keys)} cells)"
+                        for commit, keys in sorted(by_commit.items()))
+    raise MomagenError(f"the cells were measured with different code ({listing}); re-run the cells of the other "
+                       "commits at one commit (momagen.experiment resumes a grid cell by cell), or report each "
+                       "commit's cells from a folder of their own")
 
 
 # ------------------------------------------------------------------ figures: shared helpers
@@ -923,6 +1012,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
 
 
 def _write_report(root: Path, out: Path, cells: list[CellData], notes: list[str]) -> Path:
+    commit = one_commit(cells)
     out.mkdir(parents=True, exist_ok=True)
     tasks, _, _ = grid_axes(cells)
     tables = {"cells": cells_table(cells), "success_rate": success_table(cells), "visibility": visibility_table(cells),
@@ -941,7 +1031,8 @@ def _write_report(root: Path, out: Path, cells: list[CellData], notes: list[str]
     for name, table in tables.items():
         (out / f"{name}.csv").write_text(table.csv())
     sections = [
-        Section("How the data was made", text=[grasp_note(cells)]),
+        Section("How the data was made", text=[f"Every cell was measured at commit `{commit}`.", grasp_note(cells),
+                                               *same_attempts_notes(cells)]),
         Section("Claims of the paper, checked", text=[c.markdown() for c in claims(cells, divs, have_datasets)]),
         Section("Success rate", [tables["success_rate"]]),
         Section("Navigation visibility", [tables["visibility"]],

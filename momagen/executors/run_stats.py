@@ -22,12 +22,11 @@ import numpy as np
 
 from momagen.errors import MomagenError
 from momagen.executors.attempt import WORKER_LOST
+from momagen.io.provenance import NOT_RECORDED, code_commit
 from momagen.tamp.generator import AttemptResult
 from momagen.tamp.tree import COMPONENTS, FAILURES, PARTS
 
 RUN_FAILURES = (*FAILURES, WORKER_LOST)
-
-
 @dataclass
 class RunStats:
     task: str
@@ -36,6 +35,7 @@ class RunStats:
     backend: str
     seed: int
     grasp_mode: str  # "physical" or "assisted": how the backend held objects while generating
+    commit: str = field(default_factory=code_commit)  # the code that generated (see code_commit)
     renderer: str = ""  # what rendered the cameras (SimBackend.renderer): visibility is measured on its images
     attempts: int = 0
     successes: int = 0
@@ -84,8 +84,8 @@ class RunStats:
         if self.failures.get(WORKER_LOST):
             failures[WORKER_LOST] = self.failures[WORKER_LOST]
         return {"task": self.task, "level": self.level, "method": self.method, "backend": self.backend,
-                "renderer": self.renderer,
-                "grasp_mode": self.grasp_mode, "seed": self.seed, "attempts": self.attempts, "successes": self.successes,
+                "renderer": self.renderer, "grasp_mode": self.grasp_mode, "commit": self.commit,
+                "seed": self.seed, "attempts": self.attempts, "successes": self.successes,
                 "success_rate": self.successes / self.attempts if self.attempts else 0.0,
                 "visibility_nav": {"mean": float(np.mean(vis)) if vis else None, "per_demo": vis},
                 "failures": failures,
@@ -106,11 +106,12 @@ def write_stats(path: Path, stats: RunStats) -> None:
 @dataclass(frozen=True)
 class ResumePoint:
     """Where a resumed run continues: the finished attempts' log entries, the number of demos of
-    the dataset they account for, and the process seconds already spent."""
+    the dataset they account for, the process seconds already spent and the code they ran."""
 
     entries: list[dict]
     demos: int
     earlier_s: float
+    commit: str | None = None  # the earlier sessions' (None: nothing ran yet)
 
     def next_attempt(self, first: int) -> int:
         return self.entries[-1]["attempt"] + 1 if self.entries else first
@@ -127,6 +128,7 @@ def resume_point(stats_path: Path, demos_in_file: int, first_attempt: int, seed:
         log = list(stats["attempt_log"])
         earlier_s = float(stats["time"]["total_s"])
         run_seed = stats["seed"]
+        commit = str(stats.get("commit", NOT_RECORDED))
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise MomagenError(f"cannot resume from {stats_path}: it is not the stats.json of a momagen.search run "
                            f"({exc})") from None
@@ -144,4 +146,4 @@ def resume_point(stats_path: Path, demos_in_file: int, first_attempt: int, seed:
         kept.append(entry)
     done_s = earlier_s if len(kept) == len(log) else sum(
         math.fsum(e.get("seconds", {}).values()) for e in kept)
-    return ResumePoint(kept, successes, done_s)
+    return ResumePoint(kept, successes, done_s, commit if kept else None)
