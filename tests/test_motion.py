@@ -147,12 +147,28 @@ def test_time_parametrize_limits_waypoints_and_ramps() -> None:
     assert np.all(step / dt <= vel * scale + 1e-9)
     for waypoint in path:  # the polyline is followed, so each waypoint is within a step of a sample
         assert np.min(np.linalg.norm(traj - waypoint, axis=1)) <= np.linalg.norm(vel * scale * dt)
-    accel = np.abs(np.diff(traj[:4], n=2, axis=0)) / dt**2  # starts at rest, accelerates gently
-    assert np.all(accel <= math.pi / 2 * vel * scale / 0.3 + 1e-6)
+    # from rest to rest, and no joint accelerates faster than cap / ramp_s anywhere: at the path's
+    # bends too, where one segment's velocity hands over to the next's (a jump there would be one
+    # step's worth of the whole velocity change)
+    with_rests = np.vstack([traj[:1], traj, traj[-1:]])
+    accel = np.abs(np.diff(with_rests, n=2, axis=0)) / dt**2
+    assert np.all(accel <= 1.05 * vel * scale / 0.3), accel.max(axis=0) / (vel * scale / 0.3)
     fine = time_parametrize(path, vel, dt=1 / 30)
     assert np.max(np.abs(np.diff(fine, axis=0))) <= 0.01 and len(fine) > len(traj)
     tiny = time_parametrize(np.array([[0.0], [1e-3]]), np.array([1.0]), dt)
-    assert tiny[0, 0] == 0.0 and tiny[-1, 0] == 1e-3 and len(tiny) >= 3
+    assert tiny[0, 0] == 0.0 and tiny[-1, 0] == 1e-3
+    assert np.all(np.abs(np.diff(np.vstack([tiny[:1], tiny, tiny[-1:]]), n=2, axis=0)) / dt**2 <= 0.8 / 0.3)
+
+
+def test_a_turn_then_a_drive_slows_down_at_the_corner() -> None:
+    # The base turns in place, then drives: its yaw rate must fall before the drive takes over,
+    # not in one control step (a held object was thrown out of the fingers by such a jump).
+    vel, dt = np.array([0.6, 0.6, 1.0]), 1 / 30
+    traj = time_parametrize(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.5], [1.0, 0.0, 1.5]]), vel, dt, speed_scale=1.0)
+    speed = np.diff(traj, axis=0) / dt
+    corner = int(np.argmax(speed[:, 0] > 1e-9))  # the first step with forward motion
+    assert np.abs(speed[corner - 1, 2]) <= vel[2] * dt / 0.3 * 1.05  # the turn has all but stopped
+    assert np.max(np.abs(np.diff(speed, axis=0)) / dt) <= 1.05 * np.max(vel) / 0.3
 
 
 def test_time_parametrize_wraps_yaw() -> None:

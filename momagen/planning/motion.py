@@ -186,11 +186,14 @@ def time_parametrize(path: np.ndarray, velocity_limits: np.ndarray, dt: float, s
     Row 0 is ``path[0]`` and the last row ``path[-1]`` (executors skip row 0). Each segment is run
     at the largest speed with every joint within its cap ``speed_scale * velocity_limits`` (rad/s
     or m/s), lowered to ``max_step / dt`` so that no step exceeds ``max_step`` (None: no cap). A
-    path-speed factor rises from 0 to its peak over ``ramp_s`` with a cosine blend and falls back
-    to 0 at the end, so a joint's acceleration at start and stop is at most (pi / 2) cap / ramp_s;
-    short paths use a lower peak with the same bound. The motion does not stop at interior
-    waypoints; every waypoint lies within one step of a sample. With ``yaw_index`` that column is
-    unwrapped (each difference taken the short way) and the output is continuous, not wrapped.
+    path-speed factor in [0, 1] scales that; it changes by at most ``dt / ramp_s`` per step (full
+    speed is reached in ``ramp_s``), starts and ends at 0, and at each interior waypoint is low
+    enough that the jump of every joint's velocity there (the path turns: one segment's velocity
+    hands over to the next's within a step) is at most ``cap * dt / ramp_s``: no joint accelerates
+    faster than ``cap / ramp_s``, corners included (:func:`_speed_profile`). The motion slows at a
+    bend but does not stop unless the bend reverses a joint at full speed; every waypoint lies
+    within one step of a sample. With ``yaw_index`` that column is unwrapped (each difference taken
+    the short way) and the output is continuous, not wrapped.
     """
     path = np.array(path, dtype=float)
     if path.ndim != 2 or path.shape[0] < 1:
@@ -206,8 +209,8 @@ def time_parametrize(path: np.ndarray, velocity_limits: np.ndarray, dt: float, s
     if len(path) == 1:
         return path.copy()
     knots = np.concatenate([[0.0], np.cumsum(np.max(np.abs(np.diff(path, axis=0)) / cap, axis=1))])
-    t = _nominal_time(knots[-1], ramp_s, dt)
-    out = np.column_stack([np.interp(t, knots, path[:, j]) for j in range(path.shape[1])])
+    tau = _speed_profile(knots, np.diff(path, axis=0) / np.diff(knots)[:, None] / cap, ramp_s, dt)
+    out = np.column_stack([np.interp(tau, knots, path[:, j]) for j in range(path.shape[1])])
     out[0], out[-1] = path[0], path[-1]
     return out
 
@@ -299,26 +302,51 @@ def _seed_ompl(seed: int) -> None:
     ou.setLogLevel(level)
 
 
-def _nominal_time(total: float, ramp_s: float, dt: float) -> np.ndarray:
-    """Nominal (full-speed) time at each control sample of a ramped run covering ``total`` s of it.
-
-    The speed factor p * (1 - cos(pi s / ramp)) / 2 rises over ``ramp`` s to the peak p <= 1, stays,
-    then falls symmetrically; short runs take p = sqrt(total / ramp_s), ramp = sqrt(total * ramp_s)."""
+def _speed_profile(knots: np.ndarray, unit_velocity: np.ndarray, ramp_s: float, dt: float) -> np.ndarray:
+    """Nominal (full-speed) time ``tau`` at each control sample of a path whose segment k spans
+    ``knots[k]..knots[k+1]`` of it with joint velocities ``unit_velocity[k]`` (in caps) at full
+    speed. From one step to the next no joint's velocity changes by more than ``A dt`` of its cap
+    (``A = 1 / ramp_s``), at the corners too: the speed factor is at most ``sigma_k = A dt / max |unit_velocity[k]
+    - unit_velocity[k-1]|`` at knot k (at most 1) (0 at both ends), each limit
+    propagated backwards as the speed from which braking reaches it (``s^2 + 2 A dt s <= sigma^2 +
+    2 A (tau_k - tau)``, taken at the end of the step), the samples integrated forwards, and a
+    step whose velocity would change by more than ``A dt`` (the one that turns a corner, or the one
+    after it) shortened until it does not. A library's time-optimal parametrisation (e.g. TOPP-RA)
+    needs a smooth path; this one is a polyline that is followed exactly (every segment was
+    collision-checked as a straight line), so its corners are slowed down to instead of rounded."""
+    total = float(knots[-1])
     if ramp_s <= 0:
-        peak, ramp = 1.0, 0.0
-    elif total >= ramp_s:
-        peak, ramp = 1.0, ramp_s
-    else:
-        peak, ramp = math.sqrt(total / ramp_s), math.sqrt(total * ramp_s)
-    duration = total / peak + ramp
-    t = np.linspace(0.0, duration, max(1, math.ceil(duration / dt - 1e-9)) + 1)
+        return np.linspace(0.0, total, max(1, math.ceil(total / dt - 1e-9)) + 1)
+    accel = 1.0 / ramp_s
+    step_change = accel * dt  # the most a joint's velocity (in caps) may change from one step to the next
+    floor = step_change / 3  # <= every sigma_k (jumps are at most 2): the motion always progresses
+    offsets = np.concatenate([[np.zeros(unit_velocity.shape[1])],
+                              np.cumsum(unit_velocity * np.diff(knots)[:, None], axis=0)])
 
-    def rise(s: np.ndarray) -> np.ndarray:
-        return peak * (0.5 * s - 0.5 * ramp / math.pi * np.sin(math.pi * s / ramp)) if ramp > 0 else peak * s
+    def at(t: float) -> np.ndarray:  # the path (in caps x s) at nominal time t
+        k = min(int(np.searchsorted(knots, t, side="right")) - 1, len(unit_velocity) - 1)
+        return offsets[k] + (t - knots[k]) * unit_velocity[k]
 
-    tau = np.where(t < ramp, rise(np.minimum(t, ramp)), peak * (ramp / 2 + t - ramp))
-    tau = np.where(t > duration - ramp, total - rise(np.clip(duration - t, 0.0, ramp)), tau)
-    return np.clip(tau, 0.0, total)
+    jumps = np.max(np.abs(np.diff(unit_velocity, axis=0)), axis=1) if len(unit_velocity) > 1 else np.zeros(0)
+    corner_tau = np.concatenate([knots[1:-1], [total]])
+    corner_s = np.concatenate([np.minimum(1.0, step_change / np.maximum(jumps, 1e-12)), [0.0]])
+    tau, speed, out = 0.0, 0.0, [0.0]
+    here, velocity = at(0.0), np.zeros(unit_velocity.shape[1])
+    while total - tau > 1e-12:
+        ahead = corner_tau > tau
+        reach = corner_s[ahead] ** 2 + 2.0 * accel * (corner_tau[ahead] - tau)
+        limit = float((np.sqrt(step_change ** 2 + reach) - step_change).min())
+        new = max(min(speed + step_change, 1.0, limit), floor)
+        for _ in range(12):  # shorten a step that changes a joint's velocity too much (bisection on its speed)
+            nxt = at(min(tau + new * dt, total))
+            if new <= floor or np.max(np.abs((nxt - here) / dt - velocity)) <= step_change * (1 + 1e-6):
+                break
+            new = max(floor, new * 0.7)
+        tau = min(tau + new * dt, total)
+        there = at(tau)
+        velocity, here, speed = (there - here) / dt, there, new
+        out.append(tau)
+    return np.asarray(out)
 
 
 def unwrap_yaw(path: np.ndarray, yaw_index: int | None) -> np.ndarray:
