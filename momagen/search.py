@@ -257,10 +257,11 @@ def main(argv: list[str] | None = None) -> int:
                        source_demo=str(task.source_demo), config=config.to_dict(), scene=scene_to_dict(task.scene))
     interrupts = Interrupts().install()
     stats = RunStats(task.name, args.level, method.name, args.backend, args.seed, backend_config.grasp_mode,
-                     renderer=info.renderer)
+                     renderer=info.renderer, audit_rate=config.audit_rate(backend_class(args.backend).exact_restore))
     first = args.attempt if args.attempt is not None else args.first_attempt
     interrupted = False
     source_demo = load_demo(task.source_demo)  # checked here, before anything is created
+    check_source_robot(source_demo, task)
     phases = source.segment_source(source_demo, task)
     with ExitStack() as stack:
         executor = stack.enter_context(closing(make_executor(args, task, method.name, config, source_demo, phases)))
@@ -350,6 +351,18 @@ def make_executor(args: argparse.Namespace, task: TaskSpec, method: str, config:
                                            args.keep_failed, args.rerun, source_demo=source_demo, phases=phases))
 
 
+def check_source_robot(demo: Demo, task: TaskSpec) -> None:
+    """A :class:`MomagenError` when the source demo was recorded on another robot than the task's
+    (its ``robot`` attribute or its joints differ): its joint vectors index another robot's joints."""
+    robot = str(demo.attrs.get("robot") or task.robot.name)
+    if robot != task.robot.name or tuple(demo.joint_names) != tuple(task.robot.joint_names):
+        raise MomagenError(
+            f"the source demo {demo.path} was recorded on robot '{robot}' ({len(demo.joint_names)} joints), but task "
+            f"{task.name} ({task.path}) runs robot '{task.robot.name}' ({len(task.robot.joint_names)} joints); "
+            f"generating for another robot than the source demo's is not supported: record a source demo on "
+            f"'{task.robot.name}' (tools/record_source_demo.py) or set the task's robot: to '{robot}'")
+
+
 def record(outcome: AttemptOutcome, stats: RunStats, writer: DemoWriter, failed_writer: DemoWriter | None,
            task: TaskSpec, obs_settings: RenderSettings | None, out: Path, args: argparse.Namespace,
            backend_config: BackendConfig) -> None:
@@ -365,7 +378,8 @@ def record(outcome: AttemptOutcome, stats: RunStats, writer: DemoWriter, failed_
         with writing(failed_writer.path):
             keep_failed(failed_writer, task, i, result, out / "failed" if args.video else None, args.backend,
                         backend_config)
-    stats.add(i, result, outcome.extra_s + time.perf_counter() - t0, outcome.visibility_nav if result.success else None)
+    stats.add(i, result, outcome.extra_s + time.perf_counter() - t0, outcome.visibility_nav if result.success else None,
+              outcome.audit)
     with writing(out / "stats.json"):
         write_stats(out / "stats.json", stats)
 

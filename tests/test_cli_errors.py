@@ -35,6 +35,18 @@ def scene_not_json(tmp: Path) -> str:
     return str(path)
 
 
+def task_of_another_robot(tmp: Path) -> str:
+    """pick_cup (with its R1 source demo) for a copy of R1 named ``r1b``: the demo's robot is not the task's."""
+    robot = tmp / "r1b"
+    shutil.copytree(Path(load_task("pick_cup").robot.urdf_path).parent, robot)
+    (robot / "robot.yaml").write_text((robot / "robot.yaml").read_text().replace("name: r1\n", "name: r1b\n", 1))
+    task = tmp / "pick_cup_r1b"
+    shutil.copytree(SOURCE.parent, task)
+    (task / "task.yaml").write_text((task / "task.yaml").read_text().replace("robot: r1\n",
+                                                                             f"robot: {robot / 'robot.yaml'}\n", 1))
+    return str(task / "task.yaml")
+
+
 def bad_stats(tmp: Path) -> str:
     root = tmp / "grid"
     cell = root / "pick_cup" / "D0" / "momagen"
@@ -106,6 +118,8 @@ CASES = {
                                                                                        READ_ONLY]),
     "experiment: out is a file": (["momagen.experiment", "--tasks", "pick_cup", "--levels", "D0", "--methods",
                                    "momagen", "--attempts", "1", "--out", a_file], ["plain.txt", "is a file"]),
+    "search: source demo of another robot": (["momagen.search", "--task", task_of_another_robot, "--level", "D0"],
+                                             ["recorded on robot 'r1'", "runs robot 'r1b'", "not supported"]),
     "experiment: negative seed": (["momagen.experiment", "--seed", "-2", "--out", "{out}"], ["--seed", "-2"]),
 }
 

@@ -13,8 +13,11 @@ def test_defaults_and_merge(tmp_path):
     assert load_config(None) == GenerationConfig()
     path = tmp_path / "gen.yaml"
     path.write_text("base_candidates: 50\nvisibility_threshold: 1\n")
-    cfg = load_config(path, {"replay_check": False})
-    assert cfg.base_candidates == 50 and cfg.visibility_threshold == 1.0 and cfg.replay_check is False
+    cfg = load_config(path, {"replay_audit": 0})
+    assert cfg.base_candidates == 50 and cfg.visibility_threshold == 1.0 and cfg.replay_audit == 0.0
+    assert cfg.audit_rate(exact_restore=True) == 0.0  # an explicit rate holds on every backend
+    default = load_config(None)  # chosen for the backend: all on PyBullet, a tenth on SAPIEN
+    assert default.audit_rate(exact_restore=False) == 1.0 and default.audit_rate(exact_restore=True) == 0.1
     assert GenerationConfig(**cfg.to_dict()) == cfg
 
 
@@ -22,7 +25,8 @@ def test_defaults_and_merge(tmp_path):
     ("base_candidate: 5\n", "base_candidate", "valid ones are"),
     ("base_candidates: many\n", "base_candidates", "expected a int"),
     ("arm_speed: -1\n", "arm_speed", "non-negative"),
-    ("replay_check: 1\n", "replay_check", "expected a bool"),
+    ("replay_audit: all\n", "replay_audit", "expected a float"),
+    ("replay_audit: 1.5\n", "replay_audit", "at most 1.0"),
     ("grasp_mode: magic\n", "grasp_mode", "must be one of physical, assisted"),
     ("backend: mujoco\n", "backend", "valid backends are: pybullet, sapien"),
 ])

@@ -4,6 +4,7 @@ cluster started on 127.0.0.1 by the fixture; a Ray worker killed mid-attempt cos
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import signal
 import subprocess
@@ -24,16 +25,23 @@ SEARCH = [sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    """A one-node Ray cluster on 127.0.0.1 (2 CPUs), as ``ray start`` on a head node makes one."""
+def cluster(tmp_path_factory):
+    """A one-node Ray cluster on 127.0.0.1 (2 CPUs), as ``ray start`` on a head node makes one, with
+    its own authentication token (Ray 2.61 refuses to start a cluster without one): a file that
+    ``RAY_AUTH_TOKEN_PATH`` names for ``ray start``, this process and the commands it runs."""
     ray_bin = shutil.which("ray") or os.path.join(os.path.dirname(sys.executable), "ray")
-    subprocess.run([ray_bin, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(PORT),
-                    "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats"],
-                   check=True, capture_output=True, timeout=180)
-    yield f"127.0.0.1:{PORT}"
-    if ray.is_initialized():
-        ray.shutdown()
-    subprocess.run([ray_bin, "stop", "--force"], capture_output=True, timeout=120)
+    token = tmp_path_factory.mktemp("ray") / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("RAY_AUTH_TOKEN_PATH", str(token))
+        proc = subprocess.run([ray_bin, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(PORT),
+                               "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats"],
+                              capture_output=True, text=True, timeout=180)
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        yield f"127.0.0.1:{PORT}"
+        if ray.is_initialized():
+            ray.shutdown()
+        subprocess.run([ray_bin, "stop", "--force"], capture_output=True, timeout=120)
 
 
 def test_every_executor_writes_the_same_dataset(tmp_path, cluster):

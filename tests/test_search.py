@@ -20,7 +20,7 @@ from momagen.taskspec.task import load_task
 
 SEARCH = [sys.executable, "-m", "momagen.search", "--task", "pick_cup", "--level", "D0"]
 STATS_KEYS = {"task", "level", "method", "backend", "renderer", "seed", "attempts", "successes", "success_rate", "visibility_nav",
-              "failures", "time"}
+              "failures", "replay_audit", "time"}
 
 
 def run_search(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -65,8 +65,8 @@ def test_each_attempts_time_is_split_into_parts_that_add_up(small_run):
         kept = parts["simulation_kept"]
         assert (kept > 0) == entry["success"]
         assert kept + parts["simulation_abandoned"] == pytest.approx(seconds["simulation"], abs=0.01)
-        if entry["success"]:
-            assert parts["replay_check"] > 0  # the kept demo was replayed open loop
+        if entry["success"]:  # PyBullet's restores are not exact: the audit re-runs every kept demo open loop
+            assert parts["replay_check"] > 0 and entry["audit"]["ok"]
     assert stats["time"]["by_part"]["simulation_kept"] == pytest.approx(
         sum(e["parts"]["simulation_kept"] for e in stats["attempt_log"]), abs=0.01)
 
@@ -204,3 +204,27 @@ def test_replaying_with_another_grasp_model_is_warned_about(small_run, caplog):
     with caplog.at_level("WARNING", logger="momagen.io.replay"):
         replay_demo(demo, task, config=replace(recorded, grasp_mode=other))
     assert f"was made with {recorded.grasp_mode} grasps and is replayed with {other} grasps" in caplog.text
+
+
+def test_the_replay_audit_reruns_every_pybullet_demo_and_reports_how_far_it_strayed(small_run):
+    audit = json.loads((small_run / "stats.json").read_text())["replay_audit"]
+    assert audit["rate"] == 1.0 and audit["audited"] == audit["passed"] == 2
+    assert 0.0 <= audit["max_object_diff_m"] < 0.02 and 0.0 <= audit["max_q_diff"] < 0.05
+
+
+def test_the_audit_fails_a_demo_that_does_not_replay_and_picks_the_same_attempts_every_time():
+    from momagen.executors.attempt import audited, replay_audit
+    from momagen.sim_backends import make_backend
+
+    task = load_task("pick_cup")
+    demo = load_demo(task.source_demo)
+    with make_backend("pybullet", task.robot, backend_config_for(demo)) as backend:  # as it was recorded
+        good = replay_audit(backend, task, demo)
+        assert good["ok"] and good["reason"] == "" and good["max_object_diff_m"] < 0.01
+        cut = replace(demo, actions=demo.actions[: demo.num_steps // 3])  # stops before the cup is placed
+        bad = replay_audit(backend, task, cut)
+    assert not bad["ok"] and "cup" in bad["reason"]
+    picked = [i for i in range(2000) if audited(5, i, 0.1)]
+    assert picked == [i for i in range(2000) if audited(5, i, 0.1)] and 150 < len(picked) < 250
+    assert picked != [i for i in range(2000) if audited(6, i, 0.1)]
+    assert all(audited(5, i, 1.0) for i in range(50)) and not any(audited(5, i, 0.0) for i in range(50))

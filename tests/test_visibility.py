@@ -11,8 +11,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from momagen.errors import MomagenError
+from momagen.io.demos import load_demo, scene_from_data
 from momagen.sim_backends import make_backend
 from momagen.tamp.visibility import (
+    body_corners,
     in_frustum,
     navigation_visibility,
     navigation_visibility_frames,
@@ -20,14 +23,16 @@ from momagen.tamp.visibility import (
     navigation_visibility_raycast_frames,
     object_surface_points,
     project,
+    recorded_navigation_visibility,
     segmentation_pixels,
     segmentation_visible,
+    shows_object,
     sightlines,
     transform_points,
     visible_fraction,
     visible_mask,
 )
-from momagen.taskspec.task import load_task
+from momagen.taskspec.task import available_tasks, load_task
 from momagen.world.assets import build_body
 from momagen.world.bodies import BodySpec, Shape
 from momagen.world.geometry import T_from_xyz_rpy, T_look_at, make_T
@@ -220,3 +225,43 @@ def test_raycast_navigation_visibility_agrees_with_the_segmentation_metric(spec,
         assert n_rendered == n_cast == math.ceil(len(q_path) / 2)
         assert metric == pytest.approx(seen.mean()) and abs(metric - estimate) <= 0.1
         np.testing.assert_allclose(sim.joint_positions(), before.q, atol=1e-9)  # the saver put the robot back
+
+
+def test_a_window_renders_the_same_pixels_as_the_whole_image(sim, cam):
+    T = T_look_at(EYE, TARGET_XYZ)
+    whole = _view(sim, cam, T)
+    for r, c, h, w in [(0, 0, H, W), (40, 50, 30, 41), (H - 5, W - 7, 5, 7), (64, 0, 1, W)]:
+        part = sim.render_view(T, cam.fov_y_deg, W, H, cam.near, cam.far, (r, c, h, w))
+        assert np.array_equal(part.segmentation, whole.segmentation[r:r + h, c:c + w])
+        np.testing.assert_allclose(part.depth_m, whole.depth_m[r:r + h, c:c + w], rtol=0, atol=1e-3)  # float noise
+        np.testing.assert_allclose(part.K[:2, 2], whole.K[:2, 2] - [c, r])
+    assert segmentation_pixels(whole, sim.object_id("target")) > 0  # the window above cuts through the target
+    with pytest.raises(MomagenError, match="window"):
+        sim.render_view(T, cam.fov_y_deg, W, H, cam.near, cam.far, (0, 0, H + 1, W))
+
+
+@pytest.mark.parametrize("task_name", available_tasks())
+def test_the_windowed_test_answers_as_the_whole_image_on_every_shipped_task(task_name):
+    """The navigation metric renders only the target's window (:func:`shows_object`): along each
+    task's source demo, every object, the answer is the whole eyes image's, and the recorded-state
+    metric gives the same frames."""
+    task = load_task(task_name)
+    demo = load_demo(task.source_demo)
+    spec = task.robot
+    steps = list(range(0, demo.num_steps, 60))
+    with make_backend("pybullet", spec, task.backend_config()) as sim:
+        sim.load_scene(scene_from_data(demo.scene))
+        whole: dict[str, list[bool]] = {name: [] for name in demo.object_names}
+        for t in steps:
+            sim.set_robot_q(demo.obs.q[t])
+            for name, poses in demo.obs.object_poses.items():
+                sim.set_object_pose(name, make_T(poses[t][:3], poses[t][3:7]))
+            for name in demo.object_names:
+                expected = segmentation_visible(sim.render(spec.head_camera), sim.object_id(name))
+                assert shows_object(sim, spec, name, body_corners(sim.scene.body(name))) == expected, (t, name)
+                whole[name].append(expected)
+        answers = [a for v in whole.values() for a in v]
+        assert any(answers) and not all(answers)  # both answers occur: the comparison is not vacuous
+        target = max(whole, key=lambda n: sum(whole[n]))
+        assert recorded_navigation_visibility(sim, spec, demo.obs.q, demo.obs.object_poses,
+                                              dict.fromkeys(steps, target)) == whole[target]

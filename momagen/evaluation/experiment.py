@@ -51,6 +51,7 @@ from momagen.cli import ArgumentParser, die_with_parent, index
 from momagen.errors import MomagenError, UnknownNameError
 from momagen.io.outdir import claim
 from momagen.io.provenance import NOT_RECORDED, combined_commits
+from momagen.tamp.config import audit_summary
 from momagen.tamp.methods import METHODS
 from momagen.tamp.tree import COMPONENTS, FAILURES, PARTS
 from momagen.taskspec.levels import LEVELS
@@ -167,7 +168,7 @@ def merge_stats(parts: Sequence[dict]) -> dict:
             "attempts": attempts, "successes": successes,
             "success_rate": successes / attempts if attempts else 0.0,
             "visibility_nav": {"mean": _mean(per_demo), "per_demo": per_demo},
-            "failures": dict(failures),
+            "failures": dict(failures), "replay_audit": audit_summary(log, first.get("replay_audit", {}).get("rate")),
             "time": {"total_s": round(total_s, 2), "per_success_s": round(total_s / successes, 2) if successes else None,
                      "by_component": {k: round(v, 3) for k, v in by_component.items()},
                      "by_part": {k: round(v, 3) for k, v in by_part.items()}},

@@ -805,7 +805,7 @@ def compute_table(cells: Sequence[CellData]) -> Table:
     return Table("Compute cost per component", ["level", "component", "attempts", "mean_s", "median_s", "max_s",
                                                 "share_of_successful_episode"], rows,
                  f"{who}, all tasks; seconds per attempt over every attempt, shares over successful attempts "
-                 f"('other' is scene sampling, the replay check and bookkeeping).")
+                 f"('other' is scene sampling, the visibility metric, the replay audit and bookkeeping).")
 
 
 def plot_compute_time(cells: Sequence[CellData], path: Path) -> Path:

@@ -6,6 +6,12 @@ run's settings only: not on the process, the machine or the attempts run before 
 executor may therefore run attempts anywhere and in any order; the writer in
 :mod:`momagen.search` takes their outcomes in attempt order, which makes the dataset the same
 whatever the executor and the number of workers.
+
+A successful search's own execution is the demo kept. Its navigation visibility is measured on
+that pass's recorded states (:func:`kept_visibility`); a sample of the successes, drawn per
+attempt from ``[s, i, AUDIT_STREAM]`` at the config's ``replay_audit`` rate, is also re-run open
+loop from the initial scene (:func:`replay_audit`): one that does not reach success that way fails
+the attempt, and every audit reports how far the re-run strayed from the kept pass.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from momagen.io.demos import Demo, StepRecorder, load_demo, scene_from_data
+from momagen.io.demos import Demo, load_demo, scene_from_data
 from momagen.io.rerun_log import RecordingBuffer
 from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import SimBackend, make_backend
@@ -28,6 +34,9 @@ from momagen.tamp.search_log import SearchLog
 from momagen.taskspec.predicates import make_checker
 from momagen.taskspec.randomize import sample_scene
 from momagen.taskspec.task import TaskSpec, load_task
+
+AUDIT_STREAM = 7919
+"""Third entry of the seed of the draw that picks attempt ``i`` for the replay audit."""
 
 WORKER_LOST = "worker_lost"
 """Failure class of an attempt whose worker died (was killed, crashed) twice while running it."""
@@ -54,15 +63,17 @@ class RunSpec:
 
 @dataclass
 class AttemptOutcome:
-    """What attempt ``index`` produced: ``result`` (its demo, when successful, is the replayed one to
-    keep), the navigation visibility of that demo, the seconds spent outside the search and, when the
-    run is recorded, the attempt's search log (replayed into the run's recording by the writer)."""
+    """What attempt ``index`` produced: ``result`` (its demo, when successful, is the search's pass
+    to keep), the navigation visibility of that demo, the seconds spent outside the search, the
+    replay audit's findings (None: not audited) and, when the run is recorded, the attempt's search
+    log (replayed into the run's recording by the writer)."""
 
     index: int
     result: AttemptResult
     visibility_nav: float | None
     extra_s: float
     recording: RecordingBuffer | None = None
+    audit: dict[str, Any] | None = None
 
 
 def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]]) -> dict:
@@ -81,31 +92,50 @@ def annotation_for(task: TaskSpec, marks: list[dict[str, tuple[int, int, int]]])
     return {"phases": phases}
 
 
-def replay_and_measure(backend: SimBackend, task: TaskSpec, demo: Demo, result: AttemptResult,
-                       config: GenerationConfig) -> tuple[Demo | None, float, str]:
-    """Re-run ``demo``'s actions open loop from its initial scene (no saves), record that run, and
-    measure the paper's navigation visibility on it: the fraction of navigation frames (every
-    ``nav_visibility_every``-th is rendered, at the eyes camera's resolution) whose eyes segmentation
-    shows the target."""
+def navigation_frames(nav_steps: list[tuple[int, int, str | None]], every: int) -> dict[int, str]:
+    """Step -> target of the navigation frames the metric renders: every ``every``-th step of each
+    drive that has a target."""
+    return {t: target for start, end, target in nav_steps if target for t in range(start, end, every)}
+
+
+def kept_visibility(backend: SimBackend, task: TaskSpec, demo: Demo, nav_steps: list[tuple[int, int, str | None]],
+                    config: GenerationConfig) -> float:
+    """The paper's navigation visibility of ``demo`` (a run of ``backend``'s current scene): the
+    share of navigation frames (every ``nav_visibility_every``-th) whose eyes segmentation, at the
+    camera's resolution, shows the target, on the recorded states themselves
+    (:func:`~momagen.tamp.visibility.recorded_navigation_visibility`); 1.0 without such frames."""
+    frames = navigation_frames(nav_steps, config.nav_visibility_every)
+    seen = visibility.recorded_navigation_visibility(backend, task.robot, demo.obs.q, demo.obs.object_poses, frames)
+    return float(np.mean(seen)) if seen else 1.0
+
+
+def replay_audit(backend: SimBackend, task: TaskSpec, demo: Demo) -> dict[str, Any]:
+    """Re-run ``demo``'s actions open loop from its initial scene (no saves, no renders) and judge
+    the end as the search did. ``{"ok", "reason", "max_q_diff", "max_object_diff_m"}``: success,
+    the predicate's reason when not, and the largest difference from the demo's recorded states
+    over every step (joint positions in rad or m, object positions in m)."""
     backend.load_scene(scene_from_data(demo.scene))
     checker = make_checker(task)
     checker.reset(backend)
-    recorder = StepRecorder(backend, task.robot)
-    nav_frames = {}
-    for start, end, target in result.nav_steps:
-        for t in range(start, end, config.nav_visibility_every):
-            if target:
-                nav_frames[t] = target
-    seen = []
+    names = list(demo.obs.object_poses)
+    q_diff = obj_diff = 0.0
     for t, action in enumerate(demo.actions):
-        if t in nav_frames:
-            image = backend.render(task.robot.head_camera)
-            seen.append(visibility.segmentation_visible(image, backend.object_id(nav_frames[t])))
-        recorder.record(action)
+        backend.step(action)
         checker.update(backend)
-    if not checker.success():
-        return None, float("nan"), checker.reason()
-    return recorder.finish(annotation=demo.annotation, success=True), float(np.mean(seen)) if seen else 1.0, ""
+        row = demo.obs if t + 1 < demo.num_steps else demo.final
+        k = t + 1 if t + 1 < demo.num_steps else 0
+        q_diff = max(q_diff, float(np.max(np.abs(backend.joint_positions() - row.q[k]))))
+        for name in names:
+            obj_diff = max(obj_diff, float(np.linalg.norm(backend.object_pose(name)[:3, 3] - row.object_poses[name][k, :3])))
+    ok = checker.success()
+    return {"ok": bool(ok), "reason": "" if ok else checker.reason(), "max_q_diff": round(q_diff, 6),
+            "max_object_diff_m": round(obj_diff, 6)}
+
+
+def audited(seed: int, index: int, rate: float) -> bool:
+    """Whether attempt ``index`` of a run with ``seed`` is replayed by the audit at ``rate`` (one draw
+    of its own stream: the same attempts whatever the executor)."""
+    return rate >= 1.0 or (rate > 0.0 and float(np.random.default_rng([seed, index, AUDIT_STREAM]).random()) < rate)
 
 
 class AttemptRunner:
@@ -126,6 +156,7 @@ class AttemptRunner:
         self.kin = Kinematics(task.robot)
         self._backend_cm = make_backend(backend_name, task.robot, task.backend_config(**config.backend_overrides()))
         self.backend = self._backend_cm.__enter__()
+        self.audit_rate = config.audit_rate(self.backend.exact_restore)
 
     @classmethod
     def from_spec(cls, spec: RunSpec) -> AttemptRunner:
@@ -133,7 +164,7 @@ class AttemptRunner:
                    GenerationConfig(**spec.config), spec.keep_failed, spec.rerun)
 
     def run(self, i: int) -> AttemptOutcome:
-        """Attempt ``i``: sample its scene, search, and replay a found demo open loop to keep that run."""
+        """Attempt ``i``: sample its scene, search, measure a found demo's visibility and audit it."""
         task, backend, config = self.task, self.backend, self.config
         t0 = time.perf_counter()
         rng = np.random.default_rng([self.seed, i])
@@ -146,22 +177,24 @@ class AttemptRunner:
         t_setup = time.perf_counter() - t0
         result = attempt.run()
         t1 = time.perf_counter()
-        vis = None
+        vis, audit = None, None
         if result.success and result.demo is not None:
             result.demo.annotation = annotation_for(task, result.marks)
-            demo, vis, why = (replay_and_measure(backend, task, result.demo, result, config)
-                              if config.replay_check else (result.demo, float("nan"), ""))
-            result.parts["replay_check"] = time.perf_counter() - t1
-            if demo is None:
-                parts = result.parts  # the search's pass is not kept after all
-                parts["simulation_abandoned"] += parts["simulation_kept"]
-                parts["simulation_kept"] = 0.0
-                result = AttemptResult(False, "execution", f"the demo did not replay to success open loop: {why}",
-                                       None, result.steps, result.seconds, failure_phase=len(self.phases),
-                                       tally=result.tally, failed_run=result.demo, parts=parts)
-                vis = None
-            else:
-                result.demo = demo
+            vis = kept_visibility(backend, task, result.demo, result.nav_steps, config)
+            t2 = time.perf_counter()
+            result.parts["renders"] += t2 - t1
+            if audited(self.seed, i, self.audit_rate):
+                audit = replay_audit(backend, task, result.demo)
+                result.parts["replay_check"] = time.perf_counter() - t2
+                if not audit["ok"]:
+                    parts = result.parts  # the search's pass is not kept after all
+                    parts["simulation_abandoned"] += parts["simulation_kept"]
+                    parts["simulation_kept"] = 0.0
+                    result = AttemptResult(False, "execution", "the demo did not replay to success open loop: "
+                                           f"{audit['reason']}", None, result.steps, result.seconds,
+                                           failure_phase=len(self.phases), tally=result.tally,
+                                           failed_run=result.demo, parts=parts)
+                    vis = None
         if search_log is not None:
             search_log.finish(attempt.tree, result.success, result.failure, result.failure_phase, result.reason,
                               result.tally)
@@ -169,7 +202,7 @@ class AttemptRunner:
         parts = result.parts
         parts["replay_check"] = parts.get("replay_check", 0.0)
         parts["rest"] = time.perf_counter() - t0 - sum(parts.values())
-        return AttemptOutcome(i, result, vis, t_setup + time.perf_counter() - t1, recording)
+        return AttemptOutcome(i, result, vis, t_setup + time.perf_counter() - t1, recording, audit)
 
     def close(self) -> None:
         self._backend_cm.__exit__(None, None, None)

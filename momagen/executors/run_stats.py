@@ -23,6 +23,7 @@ import numpy as np
 from momagen.errors import MomagenError
 from momagen.executors.attempt import WORKER_LOST
 from momagen.io.provenance import NOT_RECORDED, code_commit
+from momagen.tamp.config import audit_summary
 from momagen.tamp.generator import AttemptResult
 from momagen.tamp.tree import COMPONENTS, FAILURES, PARTS
 
@@ -46,8 +47,10 @@ class RunStats:
     started: float = field(default_factory=time.perf_counter)
     attempt_log: list[dict] = field(default_factory=list)
     earlier_s: float = 0.0  # process seconds of the sessions this run was resumed from
+    audit_rate: float = 1.0  # the share of successes the replay audit re-runs (GenerationConfig.audit_rate)
 
-    def add(self, index: int, result: AttemptResult, extra_s: float, visibility_nav: float | None = None) -> None:
+    def add(self, index: int, result: AttemptResult, extra_s: float, visibility_nav: float | None = None,
+            audit: dict | None = None) -> None:
         seconds = dict.fromkeys(COMPONENTS, 0.0) | dict(result.seconds)
         seconds["other"] += extra_s
         parts = {k: round(result.parts.get(k, 0.0), 4) for k in PARTS} if result.parts else {}
@@ -55,7 +58,8 @@ class RunStats:
         self.attempt_log.append({"attempt": index, "success": result.success, "failure": result.failure,
                                  "phase": result.failure_phase, "reason": result.reason, "steps": result.steps,
                                  "visibility_nav": visibility_nav, "tally": result.tally,
-                                 "seconds": {k: round(v, 3) for k, v in seconds.items()}, "parts": parts})
+                                 "seconds": {k: round(v, 3) for k, v in seconds.items()}, "parts": parts,
+                                 "audit": audit})
 
     def _count(self, success: bool, failure: str | None, visibility_nav: float | None,
                seconds: dict[str, float], parts: dict[str, float]) -> None:
@@ -88,7 +92,7 @@ class RunStats:
                 "seed": self.seed, "attempts": self.attempts, "successes": self.successes,
                 "success_rate": self.successes / self.attempts if self.attempts else 0.0,
                 "visibility_nav": {"mean": float(np.mean(vis)) if vis else None, "per_demo": vis},
-                "failures": failures,
+                "failures": failures, "replay_audit": audit_summary(self.attempt_log, self.audit_rate),
                 "time": {"total_s": round(total, 2),
                          "per_success_s": round(total / self.successes, 2) if self.successes else None,
                          "by_component": {k: round(v, 3) for k, v in self.seconds.items()},

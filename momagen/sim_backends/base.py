@@ -467,24 +467,27 @@ class SimBackend(abc.ABC):
             self.restore_state(state)
 
     # ---------------------------------------------------------------- sensing
-    def render(self, camera: str, width: int | None = None, height: int | None = None) -> CameraImage:
-        """Render a camera of the robot spec (default size: the spec's); the wall time is added to
-        ``render_s``."""
+    def render(self, camera: str, width: int | None = None, height: int | None = None,
+               window: tuple[int, int, int, int] | None = None) -> CameraImage:
+        """Render a camera of the robot spec (default size: the spec's; ``window``: only that part of
+        it, see :meth:`render_view`); the wall time is added to ``render_s``."""
         if camera not in self.robot.cameras:
             raise UnknownNameError("camera", camera, self.robot.cameras)
         cam = self.robot.cameras[camera]
         t0 = time.perf_counter()
         try:
             return self.render_view(self.link_pose(cam.frame), cam.fov_y_deg, width or cam.width,
-                                    height or cam.height, cam.near, cam.far)
+                                    height or cam.height, cam.near, cam.far, window)
         finally:
             self.render_s += time.perf_counter() - t0
 
     @abc.abstractmethod
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
-                    near: float = 0.05, far: float = 10.0) -> CameraImage:
+                    near: float = 0.05, far: float = 10.0, window: tuple[int, int, int, int] | None = None) -> CameraImage:
         """Render from a free camera (body convention, vertical field of view in degrees, clip
-        planes in m)."""
+        planes in m). With ``window`` = (row, column, rows, columns) only that part of the
+        ``width`` x ``height`` image, pixel for pixel the same as the whole image's (``K`` shifted
+        to the window's corner)."""
 
     @abc.abstractmethod
     def ray_cast(self, origins: np.ndarray, ends: np.ndarray) -> RayHits:

@@ -597,8 +597,8 @@ class PyBulletBackend(SimBackend):
 
     # ---------------------------------------------------------------- sensing
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
-                    near: float = 0.05, far: float = 10.0) -> CameraImage:
-        return render_tiny(self.client, T_world_camera, fov_y_deg, width, height, near, far)
+                    near: float = 0.05, far: float = 10.0, window: tuple[int, int, int, int] | None = None) -> CameraImage:
+        return render_tiny(self.client, T_world_camera, fov_y_deg, width, height, near, far, window)
 
     def ray_cast(self, origins: np.ndarray, ends: np.ndarray) -> RayHits:
         o, e = check_rays(origins, ends)

@@ -91,5 +91,5 @@ class PyBulletMirror:
                                               physicsClientId=cid)
 
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
-                    near: float, far: float) -> CameraImage:
-        return render_tiny(self.client, T_world_camera, fov_y_deg, width, height, near, far)
+                    near: float, far: float, window: tuple[int, int, int, int] | None = None) -> CameraImage:
+        return render_tiny(self.client, T_world_camera, fov_y_deg, width, height, near, far, window)

@@ -537,11 +537,11 @@ class SapienBackend(SimBackend):
 
     # ---------------------------------------------------------------- sensing
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
-                    near: float = 0.05, far: float = 10.0) -> CameraImage:
+                    near: float = 0.05, far: float = 10.0, window: tuple[int, int, int, int] | None = None) -> CameraImage:
         check_view(T_world_camera, width, height)
         assert self._mirror is not None
         self._mirror.pose(self.joint_positions(), {name: self.object_pose(name) for name in self._entities})
-        return self._mirror.render_view(T_world_camera, fov_y_deg, width, height, near, far)
+        return self._mirror.render_view(T_world_camera, fov_y_deg, width, height, near, far, window)
 
     def ray_cast(self, origins: np.ndarray, ends: np.ndarray) -> RayHits:
         o, e = check_rays(origins, ends)

@@ -115,7 +115,7 @@ class Attempt:
 
     def parts(self, ok: bool) -> dict[str, float]:
         """Where the search's time went, in parts that do not overlap (:data:`~.tree.PARTS` but the
-        replay check and the rest, which the caller adds): the kept pass is the demo's own steps."""
+        replay audit and the rest, which the caller adds): the kept pass is the demo's own steps."""
         tree, cmd = self.tree, self.cmd
         kept = cmd.kept_simulation_s() if ok else 0.0
 

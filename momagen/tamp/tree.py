@@ -26,7 +26,8 @@ PARTS = ("simulation_kept", "simulation_abandoned", "replay_check", "renders", "
          "collision_checks", "rest")
 """An attempt's wall time in parts that add up to it: the recorded steps of the demo kept
 (``simulation_kept``), every other simulated step (branches backed out of, failed attempts), the
-open-loop replay check with its renders, the search's renders, base and arm planning (sampling,
+replay audit's open-loop re-run (``replay_check``, the part's old name kept for stats.json
+readers), the renders (the search's and the navigation-visibility metric's), base and arm planning (sampling,
 IK, OMPL) without the collision checks inside them, the collision checks, and the rest (scene
 sampling and loading, saves and restores, bookkeeping)."""
 FAILURES = ("base_sampling", "base_ik", "base_plan", "arm_ik", "arm_plan", "arm_other", "execution",

@@ -28,8 +28,8 @@ from collections.abc import Callable
 import numpy as np
 
 from momagen.sim_backends.base import CameraImage, SimBackend
-from momagen.world.bodies import BodySpec
-from momagen.world.geometry import T_inv, T_look_at
+from momagen.world.bodies import BodySpec, shape_bounds
+from momagen.world.geometry import T_inv, T_look_at, make_T
 from momagen.world.robot import CameraSpec, RobotSpec
 
 RAY_OVERSHOOT_M = 0.01  # rays end this far past their surface point, so that the point's own face is hit
@@ -210,6 +210,67 @@ def _frames(q_path: np.ndarray, spec: RobotSpec, every: int) -> tuple[np.ndarray
         raise ValueError(f"every must be >= 1, got {every}")
     index = np.arange(0, len(q_path), every)
     return q_path, index
+
+
+def body_corners(body: BodySpec) -> np.ndarray:
+    """(8 S, 3) corners of the bounding boxes of every shape of ``body`` (visual-only ones too: they
+    render with its segmentation id), in its own frame (m)."""
+    boxes = [shape_bounds(s) for s in body.shapes]
+    return np.array([[lo[0] if i & 1 else hi[0], lo[1] if i & 2 else hi[1], lo[2] if i & 4 else hi[2]]
+                     for lo, hi in boxes for i in range(8)], float).reshape(-1, 3)
+
+
+def object_window(corners_world: np.ndarray, T_world_camera: np.ndarray, camera_spec: CameraSpec, width: int,
+                  height: int) -> tuple[int, int, int, int] | None:
+    """The part (row, column, rows, columns) of a ``width`` x ``height`` eyes image that holds every
+    pixel an object with these bounding-box corners can cover; None when it covers none (behind the
+    camera, past the far plane or out of the image). A pixel shows the object only if its centre
+    projects inside the object's outline, which lies inside the corners' projected box; one pixel
+    more on each side absorbs the rasteriser's rounding. A corner nearer than the near plane (the
+    projection of a box around the camera is unbounded) gives the whole image."""
+    K = camera_spec.intrinsics(width, height)
+    uv, depth = project(corners_world, T_world_camera, K)
+    if np.all(depth > camera_spec.far):
+        return None
+    if np.any(depth < camera_spec.near):
+        return (0, 0, height, width)
+    c0 = max(0, math.floor(uv[:, 0].min() - 0.5) - 1)
+    c1 = min(width, math.ceil(uv[:, 0].max() - 0.5) + 2)
+    r0 = max(0, math.floor(uv[:, 1].min() - 0.5) - 1)
+    r1 = min(height, math.ceil(uv[:, 1].max() - 0.5) + 2)
+    return (r0, c0, r1 - r0, c1 - c0) if r1 > r0 and c1 > c0 else None
+
+
+def shows_object(backend: SimBackend, spec: RobotSpec, object_name: str, corners_body: np.ndarray,
+                 width: int | None = None, height: int | None = None) -> bool:
+    """The paper's per-frame test (the eyes segmentation has a pixel of the object) where the world
+    is now, rendering only :func:`object_window` of the image: the same answer as the whole image
+    for a fraction of its cost (an object far or out of view costs no render at all)."""
+    cam = spec.cameras[spec.head_camera]
+    w, h = width or cam.width, height or cam.height
+    T_world_camera = backend.link_pose(cam.frame)
+    window = object_window(transform_points(backend.object_pose(object_name), corners_body), T_world_camera, cam, w, h)
+    if window is None:
+        return False
+    return segmentation_visible(backend.render(spec.head_camera, w, h, window), backend.object_id(object_name))
+
+
+def recorded_navigation_visibility(backend: SimBackend, spec: RobotSpec, q: np.ndarray,
+                                   object_poses: dict[str, np.ndarray], frames: dict[int, str],
+                                   width: int | None = None, height: int | None = None) -> list[bool]:
+    """:func:`shows_object` at each recorded step of ``frames`` (step -> target), the robot at
+    ``q[step]`` and every object of ``object_poses`` (name -> (T, 7) position and quaternion xyzw)
+    teleported to that step (no physics step: the run's own states, not a re-run). The world is
+    restored afterwards."""
+    corners = {name: body_corners(backend.scene.body(name)) for name in set(frames.values())}
+    seen = []
+    with backend.state_saver():
+        for t, target in sorted(frames.items()):
+            backend.set_robot_q(q[t])
+            for name, poses in object_poses.items():
+                backend.set_object_pose(name, make_T(poses[t][:3], poses[t][3:7]))
+            seen.append(shows_object(backend, spec, target, corners[target], width, height))
+    return seen
 
 
 def navigation_visibility_frames(backend: SimBackend, spec: RobotSpec, q_path: np.ndarray, object_name: str,
