@@ -257,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
                        source_demo=str(task.source_demo), config=config.to_dict(), scene=scene_to_dict(task.scene))
     interrupts = Interrupts().install()
     stats = RunStats(task.name, args.level, method.name, args.backend, args.seed, backend_config.grasp_mode,
-                     renderer=info.renderer, audit_rate=config.audit_rate(backend_class(args.backend).exact_restore))
+                     renderer=info.renderer, audit_rate=config.replay_audit)
     first = args.attempt if args.attempt is not None else args.first_attempt
     interrupted = False
     source_demo = load_demo(task.source_demo)  # checked here, before anything is created

@@ -15,9 +15,6 @@ def test_defaults_and_merge(tmp_path):
     path.write_text("base_candidates: 50\nvisibility_threshold: 1\n")
     cfg = load_config(path, {"replay_audit": 0})
     assert cfg.base_candidates == 50 and cfg.visibility_threshold == 1.0 and cfg.replay_audit == 0.0
-    assert cfg.audit_rate(exact_restore=True) == 0.0  # an explicit rate holds on every backend
-    default = load_config(None)  # chosen for the backend: all on PyBullet, a tenth on SAPIEN
-    assert default.audit_rate(exact_restore=False) == 1.0 and default.audit_rate(exact_restore=True) == 0.1
     assert GenerationConfig(**cfg.to_dict()) == cfg
 
 

@@ -84,6 +84,13 @@ def test_wrong_urdf_path_names_file_and_field(tmp_path):
     (lambda d: d.pop("head_camera"), "head_camera", "missing"),
     (lambda d: d["action_layout"].pop(), "action_layout", "exactly once"),
     (lambda d: d.update(colour="red"), "colour", "unknown field"),
+    # what "Adding a robot" promises
+    (lambda d: d["joint_groups"]["base"].reverse(), "joint_groups.base", "prismatic along x"),
+    (lambda d: d["joint_groups"]["base"].pop(), "joint_groups.base", "three joints"),
+    (lambda d: d["joint_groups"]["torso"].append(d["joint_groups"]["left_arm"][0]), "joint_groups.left_arm",
+     "already in joint_groups.torso"),
+    (lambda d: d["gripper"].update(open=0.3), "gripper.open", "outside the limits"),
+    (lambda d: d.update(head_link="left_arm_link1"), "head_link", "fixed to it"),
 ])
 def test_malformed_spec_names_the_field(tmp_path, edit, field, words):
     path = write_spec(tmp_path, edit)
@@ -102,3 +109,15 @@ def test_broken_yaml_and_urdf(tmp_path):
     (tmp_path / "r1.urdf").write_text("<robot><link name='a'>")
     with pytest.raises(SpecError, match="cannot read the URDF"):
         load_robot(path)
+
+
+def test_mesh_collision_geometry_is_an_error_naming_the_link(tmp_path):
+    path = write_spec(tmp_path, lambda d: None)
+    urdf = (tmp_path / "r1.urdf").read_text()
+    box = urdf.index("<collision")
+    urdf = urdf[:box] + '<collision><geometry><mesh filename="hand.stl"/></geometry></collision>' + urdf[box:]
+    (tmp_path / "r1.urdf").write_text(urdf)
+    with pytest.raises(SpecError) as err:
+        load_robot(path)
+    assert "mesh collision geometry is not supported" in str(err.value) and err.value.field.startswith("link ")
+    assert str(tmp_path / "r1.urdf") in str(err.value)

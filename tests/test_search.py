@@ -65,7 +65,7 @@ def test_each_attempts_time_is_split_into_parts_that_add_up(small_run):
         kept = parts["simulation_kept"]
         assert (kept > 0) == entry["success"]
         assert kept + parts["simulation_abandoned"] == pytest.approx(seconds["simulation"], abs=0.01)
-        if entry["success"]:  # PyBullet's restores are not exact: the audit re-runs every kept demo open loop
+        if entry["audit"] is not None:  # re-run open loop by the replay audit
             assert parts["replay_check"] > 0 and entry["audit"]["ok"]
     assert stats["time"]["by_part"]["simulation_kept"] == pytest.approx(
         sum(e["parts"]["simulation_kept"] for e in stats["attempt_log"]), abs=0.01)
@@ -206,10 +206,19 @@ def test_replaying_with_another_grasp_model_is_warned_about(small_run, caplog):
     assert f"was made with {recorded.grasp_mode} grasps and is replayed with {other} grasps" in caplog.text
 
 
-def test_the_replay_audit_reruns_every_pybullet_demo_and_reports_how_far_it_strayed(small_run):
-    audit = json.loads((small_run / "stats.json").read_text())["replay_audit"]
-    assert audit["rate"] == 1.0 and audit["audited"] == audit["passed"] == 2
-    assert 0.0 <= audit["max_object_diff_m"] < 0.02 and 0.0 <= audit["max_q_diff"] < 0.05
+def test_a_pybullet_pass_the_backend_vouches_for_is_its_open_loop_replay_bit_for_bit(tmp_path):
+    config = tmp_path / "audit_all.yaml"
+    config.write_text("replay_audit: 1\n")
+    proc = run_search("--num-demos", "2", "--max-attempts", "3", "--seed", "3", "--config", str(config),
+                      "--out", str(tmp_path / "run"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    stats = json.loads((tmp_path / "run" / "stats.json").read_text())
+    assert stats["replay_audit"]["rate"] == 1.0 and stats["replay_audit"]["audited"] == stats["successes"] == 2
+    audits = [e["audit"] for e in stats["attempt_log"] if e["success"]]
+    assert all(a["ok"] for a in audits)
+    vouched = [a for a in audits if a["vouched"]]
+    assert vouched, audits  # pick_cup D0 backs out of nothing and looks only with empty hands
+    assert all(a["max_q_diff"] == 0.0 and a["max_object_diff_m"] == 0.0 for a in vouched)
 
 
 def test_the_audit_fails_a_demo_that_does_not_replay_and_picks_the_same_attempts_every_time():

@@ -368,6 +368,37 @@ def test_a_save_never_changes_the_run(name, spec, scene, kin, grasp_mode):
         assert all(np.array_equal(a, b) for a, b in zip(plain, saved))
 
 
+def test_looking_in_a_state_saver_leaves_a_plain_run_plain(name, spec, scene, kin):
+    """A sampler's teleport of the robot, undone by its state saver with no step in between, leaves
+    the run bit for bit what it would have been, and the backend still vouches for it
+    (``pass_repeats``); a teleported object, or a restore after steps, ends that on PyBullet."""
+    with make_backend(name, spec, BackendConfig(grasp_mode="physical")) as sim:
+        sim.load_scene(scene)
+        actions = _grasp_and_lift(sim, spec, kin)
+        plain = _trajectory(sim, actions)
+        sim.load_scene(scene)
+        _grasp_and_lift(sim, spec, kin)
+        looked = _trajectory(sim, actions[:5])  # the hand still in the air: the robot touches nothing
+        with sim.state_saver():
+            sim.set_robot_q(spec.keyframe_q("canonical", (2.0, 1.0, 0.5)))
+            sim.render(spec.head_camera, 32, 32)
+        looked += _trajectory(sim, actions[5:])
+        assert sim.pass_repeats
+        if sim.exact_restore:  # SAPIEN resumes from the blob its save packed (1.3 mm off once the fingers touch)
+            assert np.abs(np.array(plain) - np.array(looked)).max() < 5e-3
+            return
+        assert all(np.array_equal(a, b) for a, b in zip(plain, looked))
+        with sim.state_saver():
+            sim.set_object_pose("cup", make_T((3.0, 3.0, 1.0)))
+        assert not sim.pass_repeats
+        sim.load_scene(scene)
+        start = sim.save_state()
+        sim.step(actions[0])
+        assert sim.pass_repeats
+        sim.restore_state(start)
+        assert not sim.pass_repeats
+
+
 @pytest.mark.parametrize("grasp_mode", GRASP_MODES)
 def test_restore_returns_the_saved_state_and_repeats_the_run(name, spec, scene, kin, grasp_mode):
     """Joint and body states come back exactly; the run after a restore repeats bit for bit where

@@ -8,10 +8,11 @@ executor may therefore run attempts anywhere and in any order; the writer in
 whatever the executor and the number of workers.
 
 A successful search's own execution is the demo kept. Its navigation visibility is measured on
-that pass's recorded states (:func:`kept_visibility`); a sample of the successes, drawn per
-attempt from ``[s, i, AUDIT_STREAM]`` at the config's ``replay_audit`` rate, is also re-run open
-loop from the initial scene (:func:`replay_audit`): one that does not reach success that way fails
-the attempt, and every audit reports how far the re-run strayed from the kept pass.
+that pass's recorded states (:func:`kept_visibility`). The successes whose pass the backend cannot
+vouch for (``SimBackend.pass_repeats``) and a sample of the others, drawn per attempt from
+``[s, i, AUDIT_STREAM]`` at the config's ``replay_audit`` rate, are re-run open loop from the
+initial scene (:func:`replay_audit`): one that does not reach success that way fails the attempt,
+and every audit reports how far the re-run strayed from the kept pass.
 """
 
 from __future__ import annotations
@@ -156,7 +157,6 @@ class AttemptRunner:
         self.kin = Kinematics(task.robot)
         self._backend_cm = make_backend(backend_name, task.robot, task.backend_config(**config.backend_overrides()))
         self.backend = self._backend_cm.__enter__()
-        self.audit_rate = config.audit_rate(self.backend.exact_restore)
 
     @classmethod
     def from_spec(cls, spec: RunSpec) -> AttemptRunner:
@@ -180,11 +180,12 @@ class AttemptRunner:
         vis, audit = None, None
         if result.success and result.demo is not None:
             result.demo.annotation = annotation_for(task, result.marks)
+            vouched = backend.pass_repeats  # before the visibility metric's teleports
             vis = kept_visibility(backend, task, result.demo, result.nav_steps, config)
             t2 = time.perf_counter()
             result.parts["renders"] += t2 - t1
-            if audited(self.seed, i, self.audit_rate):
-                audit = replay_audit(backend, task, result.demo)
+            if config.replay_audit > 0 and (not vouched or audited(self.seed, i, config.replay_audit)):
+                audit = replay_audit(backend, task, result.demo) | {"vouched": vouched}
                 result.parts["replay_check"] = time.perf_counter() - t2
                 if not audit["ok"]:
                     parts = result.parts  # the search's pass is not kept after all

@@ -47,7 +47,7 @@ class RunStats:
     started: float = field(default_factory=time.perf_counter)
     attempt_log: list[dict] = field(default_factory=list)
     earlier_s: float = 0.0  # process seconds of the sessions this run was resumed from
-    audit_rate: float = 1.0  # the share of successes the replay audit re-runs (GenerationConfig.audit_rate)
+    audit_rate: float = 0.1  # the share of vouched-for successes the replay audit re-runs (GenerationConfig.replay_audit)
 
     def add(self, index: int, result: AttemptResult, extra_s: float, visibility_nav: float | None = None,
             audit: dict | None = None) -> None:

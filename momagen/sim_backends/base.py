@@ -331,6 +331,16 @@ class SimBackend(abc.ABC):
     its saves must never change the run, and restoring repeats it only approximately. Every
     backend restores joint and body states exactly."""
 
+    @property
+    def pass_repeats(self) -> bool:
+        """Whether the run since the last :meth:`load_scene` (its saves, restores and teleports
+        undone included) is what its actions give when replayed from the scene, to within this
+        backend's restore exactness: always with :attr:`exact_restore`; a backend without it says
+        per run (PyBullet: until a restore after steps, or a teleport undone that moved a body or
+        the robot while it touched something). The replay audit re-runs every demo whose pass
+        does not."""
+        return self.exact_restore
+
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
         self.robot = robot
         self.config = config or BackendConfig()

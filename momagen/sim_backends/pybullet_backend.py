@@ -40,6 +40,10 @@ Things about PyBullet that this module works around:
   a held object every point but one per finger: a plate pinched by its rim tilts in the hand at
   each save or restore, and put_dishes_away's source demo, replayed with a save and restore every
   97 steps, drops plate_b 0.32 m off the stack, where without them, or with caches kept, it stacks.
+  A restore with no physics step since its save (a sampler that teleported the robot to look, in
+  a ``state_saver``) only puts back what moved, with no step and no collision detection, so the
+  run goes on exactly as if nothing had been done when no body moved and the robot touched nothing;
+  :attr:`PyBulletBackend.pass_repeats` says whether the run since the load is still such a plain run.
 * Resting bodies sleep (``BackendConfig.sleep_after_s``; :mod:`momagen.sim_backends.pybullet_sleep`).
   Bullet's sleep timers cannot be read or set, so restoring also wakes every body and
   zero its timer, with one extra physics step whose motion the restore then overwrites.
@@ -118,6 +122,9 @@ class _Native:
     joints: tuple[tuple[float, float], ...]
     bodies: tuple[tuple[tuple[float, ...], ...], ...]
     grips: tuple[tuple[str, str, tuple[float, ...], tuple[float, ...]], ...]
+    epoch: int = -1  # the backend's epoch at the save: equal now means no step or restore since
+    sleep: tuple = ()  # the Sleepers' bookkeeping at the save
+    robot_in_contact: bool = True  # whether the robot touched anything at the save
 
 
 def _disconnect(client: int) -> None:
@@ -149,6 +156,8 @@ class PyBulletBackend(SimBackend):
         self._link_names: dict[int, str] = {}
         self._grips: dict[str, _Grip] = {}
         self._step_count = 0
+        self._epoch = 0  # +1 at every load, control step and full restore (see restore_state)
+        self._plain = True  # see pass_repeats
         self._prepare_action_map()
 
     # ---------------------------------------------------------------- lifecycle
@@ -182,6 +191,8 @@ class PyBulletBackend(SimBackend):
         self._scene = scene
         self._scene_token = next(_SCENE_TOKENS)
         self._step_count = 0
+        self._epoch += 1
+        self._plain = True
         self.set_robot_q(self.robot.keyframe_q(scene.robot_keyframe, scene.robot_base_xyyaw))
         # Ray casts right after loading miss parts of bodies until the broadphase has run once.
         p.performCollisionDetection(physicsClientId=self.client)
@@ -319,6 +330,7 @@ class PyBulletBackend(SimBackend):
             if squeezing:
                 self._stop_runaway_fingers()
         self._step_count += 1
+        self._epoch += 1
         self._update_squeeze()
         if self.config.grasp_mode == "assisted":
             for side, cmd in self._gripper_cmd.items():
@@ -541,7 +553,9 @@ class PyBulletBackend(SimBackend):
         bodies = tuple(p.getBasePositionAndOrientation(b.uid, physicsClientId=cid)
                        + p.getBaseVelocity(b.uid, physicsClientId=cid) for b in self._bodies.values())
         native = _Native(self._step_count, frozenset(self._squeezing), joints, bodies,
-                         tuple((side, g.obj, g.frame_pos, g.frame_quat) for side, g in self._grips.items()))
+                         tuple((side, g.obj, g.frame_pos, g.frame_quat) for side, g in self._grips.items()),
+                         self._epoch, self._sleepers.bookkeeping(),
+                         bool(p.getContactPoints(bodyA=uid, physicsClientId=cid)))
         state = SimState(
             backend=self.name, scene_token=self._scene_token, time_s=self.time_s, q=self.joint_positions(),
             qd=self.joint_velocities(),
@@ -556,6 +570,11 @@ class PyBulletBackend(SimBackend):
         if state.backend != self.name or state.scene_token != self._scene_token or not isinstance(
                 state.native, _Native):
             raise MomagenError("restore_state: this state was saved by another backend or before the last load_scene")
+        if state.native.epoch == self._epoch:
+            self._put_back(state)
+            return
+        self._epoch += 1
+        self._plain = False
         self._put_state(state)
         # The canonical sleep state takes one physics step (see pybullet_sleep). It is taken here, at
         # the restored state, and overwritten: a step in the configuration being left (a sampler's
@@ -567,6 +586,45 @@ class PyBulletBackend(SimBackend):
         # Contact points of the restored poses for contacts()/held_object(); Bullet's contact caches
         # (manifolds, friction anchors) are kept, not emptied: see the module docstring.
         p.performCollisionDetection(physicsClientId=self.client)
+
+    def _put_back(self, state: SimState) -> None:
+        """Undo what was done by hand since ``state`` was saved, no physics step having run since (a
+        sampler that teleported the robot or objects to look): only what moved is reset, grips are
+        remade only if they changed, and the sleep bookkeeping returns. Bullet's contact caches and
+        the sleep flags of the bodies not moved are those of the save, so the run then goes on as if
+        nothing had been done, bit for bit, provided no body moved and the robot touched nothing
+        (measured: pick_cup D0's passes equal their open-loop replays exactly). A body teleported
+        and put back, or a robot moved while in contact, changes Bullet's broadphase (the pair
+        order) and the run slightly (~0.2 mm): :attr:`pass_repeats` then turns False."""
+        native: _Native = state.native
+        cid, uid = self.client, self.robot_uid
+        if tuple((side, g.obj, g.frame_pos, g.frame_quat) for side, g in self._grips.items()) != native.grips:
+            self._plain = False
+            for side in list(self._grips):
+                self._release(side)
+            for side, obj, pos, quat in native.grips:
+                self._attach(side, obj, (pos, quat))
+        now = p.getJointStates(uid, self._movable, physicsClientId=cid)
+        for i, (q, qd), current in zip(self._movable, native.joints, now):
+            if (current[0], current[1]) != (q, qd):
+                self._plain = self._plain and not native.robot_in_contact
+                p.resetJointState(uid, i, q, qd, physicsClientId=cid)
+        for body, saved in zip(self._bodies.values(), native.bodies):
+            if p.getBasePositionAndOrientation(body.uid, physicsClientId=cid) + p.getBaseVelocity(
+                    body.uid, physicsClientId=cid) != saved:
+                self._plain = False
+                pos, quat, lin, ang = saved
+                p.resetBasePositionAndOrientation(body.uid, pos, quat, physicsClientId=cid)
+                p.resetBaseVelocity(body.uid, lin, ang, physicsClientId=cid)
+        self._sleepers.put_back(native.sleep)
+        self._targets = state.joint_targets.copy()
+        self._gripper_cmd = dict(zip(self.robot.arms, state.gripper_cmd))
+        self._squeezing = set(native.squeezing)
+        self._send_targets()
+
+    @property
+    def pass_repeats(self) -> bool:
+        return self._plain
 
     def _put_state(self, state: SimState) -> None:
         """Every joint, body, grip and command of ``state`` (no physics step, no collision detection)."""

@@ -90,6 +90,18 @@ class Sleepers:
             else:
                 self._rest[uid] = 0
 
+    def bookkeeping(self) -> tuple[tuple[tuple[int, int], ...], frozenset[int], bool]:
+        """This object's own state (rest counts, bodies kept awake, dirty), for :meth:`put_back`."""
+        return tuple(self._rest.items()), frozenset(self._awake), self._dirty
+
+    def put_back(self, kept: tuple[tuple[tuple[int, int], ...], frozenset[int], bool]) -> None:
+        """Return to :meth:`bookkeeping` ``kept``, taken when no physics step has run since: a body
+        woken by hand in between that was not kept awake then may sleep again as before."""
+        rest, awake, dirty = kept
+        for uid in self._awake - awake:
+            p.changeDynamics(uid, -1, activationState=_ENABLE, physicsClientId=self.client)
+        self._rest, self._awake, self._dirty = dict(rest), set(awake), dirty
+
     def wake(self, uid: int) -> None:
         """Body ``uid`` was moved by hand: wake it and restart its rest count."""
         if uid in self._rest:

@@ -11,7 +11,6 @@ from momagen.errors import SpecError, UnknownNameError, read_yaml
 from momagen.sim_backends.base import GRASP_MODES
 
 DEFAULT_BACKEND = "pybullet"
-EXACT_RESTORE_AUDIT = 0.1  # replay_audit on a backend whose restore is exact (GenerationConfig.replay_audit)
 
 
 @dataclass(frozen=True)
@@ -73,13 +72,13 @@ class GenerationConfig:
     nav_visibility_every: int = 5
     """Render the eyes camera (at its own resolution) on every k-th navigation frame for the
     paper's visibility metric."""
-    replay_audit: float | None = None
+    replay_audit: float = 0.1
     """Share of successful demos re-run open loop from their initial scene (the replay audit of
     :mod:`momagen.executors.attempt`): one that does not reach success so fails its attempt. The
-    demo kept is always the search's own pass. None: every demo on a backend whose restore is not
-    exact (PyBullet: a restored run repeats what followed its save only approximately, and 1 to 5
-    of 20 tidy_table successes did not replay), :data:`EXACT_RESTORE_AUDIT` on one whose restore
-    is (SAPIEN: 106 of 106 successes replayed)."""
+    demo kept is always the search's own pass. A demo whose pass the backend cannot vouch for
+    (``SimBackend.pass_repeats`` False: on PyBullet a restore after steps, whose run repeats the
+    saved one only approximately, made 1 to 5 of 20 tidy_table successes fail to replay) is re-run
+    whatever this share, unless it is 0 (no audit at all)."""
     grasp_mode: str = ""
     """Grasp model of the backend while generating (see BackendConfig): ``physical`` (objects held
     by finger friction and force) or ``assisted`` (a fixed joint once both fingers touch, like
@@ -123,12 +122,6 @@ class GenerationConfig:
             out["grasp_mode"] = self.grasp_mode
         return out
 
-    def audit_rate(self, exact_restore: bool) -> float:
-        """The replay audit's rate on a backend whose restore is (or is not) exact."""
-        if self.replay_audit is not None:
-            return self.replay_audit
-        return EXACT_RESTORE_AUDIT if exact_restore else 1.0
-
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
@@ -149,9 +142,7 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
         if key not in valid:
             raise SpecError(where, key, f"unknown setting; valid ones are {', '.join(sorted(valid))}")
         default = getattr(GenerationConfig, key)
-        kind = type(default) if default is not None else float  # None: "chosen for the backend"
-        if default is None and value is None:
-            continue
+        kind = type(default)
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
             data[key] = value
@@ -204,8 +195,6 @@ def _check_ranges(config: GenerationConfig, file: str | Path | None) -> Generati
     naming ``file`` (or ``config`` for the defaults), the field and the range."""
     for name, (low, high, low_ok) in CONFIG_RANGES.items():
         value = getattr(config, name)
-        if value is None:
-            continue
         above = value >= low if low_ok else value > low
         if not above or (high is not None and value > high):
             lower = f"at least {low}" if low_ok else f"greater than {low}"
@@ -216,9 +205,11 @@ def _check_ranges(config: GenerationConfig, file: str | Path | None) -> Generati
 
 def audit_summary(attempt_log: list[dict], rate: float | None) -> dict:
     """The replay audit over an attempt log: its rate, how many successes of the search it re-ran,
-    how many of those reached success open loop, and the largest state differences it saw between
-    a re-run and the kept pass (None: nothing audited)."""
+    how many of those reached success open loop, how many it re-ran because the backend could not
+    vouch for their pass, and the largest state differences it saw between a re-run and the kept
+    pass (None: nothing audited)."""
     audits = [e["audit"] for e in attempt_log if e.get("audit")]
     return {"rate": rate, "audited": len(audits), "passed": sum(bool(a["ok"]) for a in audits),
+            "unvouched": sum(not a.get("vouched", True) for a in audits),
             "max_q_diff": max((a["max_q_diff"] for a in audits), default=None),
             "max_object_diff_m": max((a["max_object_diff_m"] for a in audits), default=None)}

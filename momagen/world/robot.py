@@ -40,6 +40,8 @@ class UrdfJoint:
     upper: float
     velocity: float
     effort: float
+    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)  # in the joint frame (URDF's default)
+    rotated: bool = False  # whether its origin has a rotation (rpy not all zero)
 
 
 @dataclass(frozen=True)
@@ -194,13 +196,79 @@ def read_urdf(path: Path) -> tuple[dict[str, UrdfJoint], tuple[str, ...]]:
             continue
         limit = j.find("limit")
         lim = {k: float(limit.get(k, "nan")) for k in ("lower", "upper", "velocity", "effort")} if limit is not None else {}
+        axis, origin = j.find("axis"), j.find("origin")
         joints[j.get("name", "")] = UrdfJoint(
             name=j.get("name", ""), kind=kind,
             parent=j.find("parent").get("link", ""), child=j.find("child").get("link", ""),  # type: ignore[union-attr]
             lower=lim.get("lower", -math.pi), upper=lim.get("upper", math.pi),
             velocity=lim.get("velocity", 1.0), effort=lim.get("effort", 100.0),
+            axis=tuple(float(v) for v in (axis.get("xyz", "1 0 0") if axis is not None else "1 0 0").split()),  # type: ignore[arg-type]
+            rotated=any(float(v) != 0.0 for v in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()),
         )
     return joints, links
+
+
+def read_urdf_tree(path: Path) -> tuple[dict[str, str], dict[str, list[str]]]:
+    """Of a URDF: each child link's parent link over fixed joints, and each link's collision
+    geometry elements that are not primitives (mesh, capsule, ...)."""
+    root = ET.parse(path).getroot()
+    fixed = {j.find("child").get("link", ""): j.find("parent").get("link", "")  # type: ignore[union-attr]
+             for j in root.findall("joint") if j.get("type", "") == "fixed"}
+    other = {}
+    for link in root.findall("link"):
+        kinds = [g.tag for el in link.findall("collision") for g in el.findall("geometry/*")
+                 if g.tag not in ("box", "cylinder", "sphere")]
+        if kinds:
+            other[link.get("name", "")] = kinds
+    return fixed, other
+
+
+def check_groups(path: Path, joints: dict[str, UrdfJoint], groups: dict[str, tuple[str, ...]]) -> None:
+    """No joint is in two groups, and the base is the three planar joints in order (a :class:`SpecError`)."""
+    seen: dict[str, str] = {}
+    for group, names in groups.items():
+        for name in names:
+            if name in seen:
+                raise SpecError(path, f"joint_groups.{group}", f"joint '{name}' is already in joint_groups.{seen[name]}: "
+                                                              "a joint belongs to one group")
+            seen[name] = group
+    expected = (("prismatic", (1.0, 0.0, 0.0)), ("prismatic", (0.0, 1.0, 0.0)), ("revolute", (0.0, 0.0, 1.0)))
+    base = groups["base"]
+    ok = len(base) == 3 and all(
+        joints[n].kind in ((kind,) if kind == "prismatic" else ("revolute", "continuous"))
+        and np.allclose(np.asarray(joints[n].axis) / max(np.linalg.norm(joints[n].axis), 1e-12), axis)
+        and not joints[n].rotated for n, (kind, axis) in zip(base, expected))
+    if ok and not (joints[base[0]].child == joints[base[1]].parent and joints[base[1]].child == joints[base[2]].parent):
+        ok = False
+    if not ok:
+        found = ", ".join(f"{n} ({joints[n].kind}, axis {' '.join(f'{v:g}' for v in joints[n].axis)})" for n in base)
+        raise SpecError(path, "joint_groups.base", "must be three joints, each the child of the one before, with no "
+                                                   "rotated origin: prismatic along x, prismatic along y, revolute "
+                                                   f"about z; got {found}")
+
+
+def check_urdf_spec(path: Path, urdf_path: Path, joints: dict[str, UrdfJoint], groups: dict[str, tuple[str, ...]],
+                    gripper: GripperSpec, camera_frame: str, head_link: str) -> None:
+    """The rest of what the README's "Adding a robot" promises (a :class:`SpecError` each): the
+    gripper's open and closed positions are within every finger's limits, the head camera rides
+    on ``head_link``, and the collision geometry is primitives."""
+    for side in SIDES:
+        for name in groups[f"{side}_gripper"]:
+            j = joints[name]
+            for what, value in (("open", gripper.open), ("closed", gripper.closed)):
+                if not j.lower - 1e-9 <= value <= j.upper + 1e-9:
+                    raise SpecError(path, f"gripper.{what}", f"{value} is outside the limits [{j.lower}, {j.upper}] "
+                                                             f"of finger joint '{name}'")
+    fixed, non_primitive = read_urdf_tree(urdf_path)
+    link = camera_frame
+    while link != head_link and link in fixed:
+        link = fixed[link]
+    if link != head_link:
+        raise SpecError(path, "head_link", f"the head camera's frame '{camera_frame}' is not '{head_link}' or fixed "
+                                           f"to it: the look-at aims the camera by moving head_link")
+    for name, kinds in non_primitive.items():
+        raise SpecError(urdf_path, f"link {name} collision", f"{kinds[0]} collision geometry is not supported: "
+                                                               "use boxes, cylinders and spheres")
 
 
 def read_urdf_shapes(path: Path, tag: str = "visual") -> dict[str, list[Shape]]:
@@ -297,6 +365,7 @@ def _parse_spec(path: Path) -> RobotSpec:
     groups_r = r.sub("joint_groups")
     groups_r.unknown_keys(set(GROUPS))
     groups = {g: groups_r.names(g, joints, "movable joint") for g in GROUPS}
+    check_groups(path, joints, groups)
 
     arms_r = r.sub("arms")
     arms_r.unknown_keys(set(SIDES))
@@ -359,6 +428,8 @@ def _parse_spec(path: Path) -> RobotSpec:
         ignore.append((pair[0], pair[1]))
 
     heading = r.floats("arm_workspace_heading_deg", 2)
+    head_camera, head_link = r.name("head_camera", cameras, "camera"), r.name("head_link", links, "link")
+    check_urdf_spec(path, urdf_path, joints, groups, gripper, cameras[head_camera].frame, head_link)
     return RobotSpec(
         name=r.get("name", str),
         spec_path=path.resolve(),
@@ -371,8 +442,8 @@ def _parse_spec(path: Path) -> RobotSpec:
         arms=arms,
         gripper=gripper,
         cameras=cameras,
-        head_camera=r.name("head_camera", cameras, "camera"),
-        head_link=r.name("head_link", links, "link"),
+        head_camera=head_camera,
+        head_link=head_link,
         keyframes=keyframes,
         arm_workspace_heading_rad=(math.radians(heading[0]), math.radians(heading[1])),
         action_layout=tuple(layout),
