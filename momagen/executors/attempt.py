@@ -118,16 +118,17 @@ def replay_audit(backend: SimBackend, task: TaskSpec, demo: Demo) -> dict[str, A
     backend.load_scene(scene_from_data(demo.scene))
     checker = make_checker(task)
     checker.reset(backend)
-    names = list(demo.obs.object_poses)
+    # the recorded state after each action: obs rows 1.. and then the final one
+    q_after = np.vstack([demo.obs.q[1:], demo.final.q])
+    at_after = {name: np.vstack([poses[1:, :3], demo.final.object_poses[name][:, :3]])
+                for name, poses in demo.obs.object_poses.items()}
     q_diff = obj_diff = 0.0
     for t, action in enumerate(demo.actions):
         backend.step(action)
         checker.update(backend)
-        row = demo.obs if t + 1 < demo.num_steps else demo.final
-        k = t + 1 if t + 1 < demo.num_steps else 0
-        q_diff = max(q_diff, float(np.max(np.abs(backend.joint_positions() - row.q[k]))))
-        for name in names:
-            obj_diff = max(obj_diff, float(np.linalg.norm(backend.object_pose(name)[:3, 3] - row.object_poses[name][k, :3])))
+        q_diff = max(q_diff, float(np.max(np.abs(backend.joint_positions() - q_after[t]))))
+        for name, positions in at_after.items():
+            obj_diff = max(obj_diff, float(np.linalg.norm(backend.object_pose(name)[:3, 3] - positions[t])))
     ok = checker.success()
     return {"ok": bool(ok), "reason": "" if ok else checker.reason(), "max_q_diff": round(q_diff, 6),
             "max_object_diff_m": round(obj_diff, 6)}
@@ -136,7 +137,7 @@ def replay_audit(backend: SimBackend, task: TaskSpec, demo: Demo) -> dict[str, A
 def audited(seed: int, index: int, rate: float) -> bool:
     """Whether attempt ``index`` of a run with ``seed`` is replayed by the audit at ``rate`` (one draw
     of its own stream: the same attempts whatever the executor)."""
-    return rate >= 1.0 or (rate > 0.0 and float(np.random.default_rng([seed, index, AUDIT_STREAM]).random()) < rate)
+    return float(np.random.default_rng([seed, index, AUDIT_STREAM]).random()) < rate  # in [0, 1): all at 1, none at 0
 
 
 class AttemptRunner:

@@ -23,7 +23,7 @@ import numpy as np
 from momagen.errors import MomagenError
 from momagen.executors.attempt import WORKER_LOST
 from momagen.io.provenance import NOT_RECORDED, code_commit
-from momagen.tamp.config import audit_summary
+from momagen.tamp.config import GenerationConfig, audit_summary
 from momagen.tamp.generator import AttemptResult
 from momagen.tamp.tree import COMPONENTS, FAILURES, PARTS
 
@@ -47,7 +47,7 @@ class RunStats:
     started: float = field(default_factory=time.perf_counter)
     attempt_log: list[dict] = field(default_factory=list)
     earlier_s: float = 0.0  # process seconds of the sessions this run was resumed from
-    audit_rate: float = 0.1  # the share of vouched-for successes the replay audit re-runs (GenerationConfig.replay_audit)
+    audit_rate: float = GenerationConfig.replay_audit  # the share of vouched-for successes the replay audit re-runs
 
     def add(self, index: int, result: AttemptResult, extra_s: float, visibility_nav: float | None = None,
             audit: dict | None = None) -> None:

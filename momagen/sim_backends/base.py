@@ -36,6 +36,8 @@ from momagen.world.robot import ArmSpec, RobotSpec
 from momagen.world.scene import SceneSpec
 
 GRASP_MODES = ("physical", "assisted")
+Window = tuple[int, int, int, int]
+"""Part of an image: (row, column, rows, columns) of its top-left pixel and its size."""
 
 
 class ActionError(MomagenError, ValueError):
@@ -478,7 +480,7 @@ class SimBackend(abc.ABC):
 
     # ---------------------------------------------------------------- sensing
     def render(self, camera: str, width: int | None = None, height: int | None = None,
-               window: tuple[int, int, int, int] | None = None) -> CameraImage:
+               window: Window | None = None) -> CameraImage:
         """Render a camera of the robot spec (default size: the spec's; ``window``: only that part of
         it, see :meth:`render_view`); the wall time is added to ``render_s``."""
         if camera not in self.robot.cameras:
@@ -493,7 +495,7 @@ class SimBackend(abc.ABC):
 
     @abc.abstractmethod
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
-                    near: float = 0.05, far: float = 10.0, window: tuple[int, int, int, int] | None = None) -> CameraImage:
+                    near: float = 0.05, far: float = 10.0, window: Window | None = None) -> CameraImage:
         """Render from a free camera (body convention, vertical field of view in degrees, clip
         planes in m). With ``window`` = (row, column, rows, columns) only that part of the
         ``width`` x ``height`` image, pixel for pixel the same as the whole image's (``K`` shifted

@@ -73,6 +73,7 @@ from momagen.sim_backends.base import (
     RayHits,
     SimBackend,
     SimState,
+    Window,
     check_shapes,
     mass_properties,
     shapes_volume,
@@ -549,11 +550,8 @@ class PyBulletBackend(SimBackend):
     def save_state(self) -> SimState:
         self.scene  # noqa: B018 - raises if no scene is loaded
         cid, uid = self.client, self.robot_uid
-        joints = tuple((s[0], s[1]) for s in p.getJointStates(uid, self._movable, physicsClientId=cid))
-        bodies = tuple(p.getBasePositionAndOrientation(b.uid, physicsClientId=cid)
-                       + p.getBaseVelocity(b.uid, physicsClientId=cid) for b in self._bodies.values())
-        native = _Native(self._step_count, frozenset(self._squeezing), joints, bodies,
-                         tuple((side, g.obj, g.frame_pos, g.frame_quat) for side, g in self._grips.items()),
+        native = _Native(self._step_count, frozenset(self._squeezing), self._joint_states(),
+                         tuple(self._body_state(b.uid) for b in self._bodies.values()), self._grip_frames(),
                          self._epoch, self._sleepers.bookkeeping(),
                          bool(p.getContactPoints(bodyA=uid, physicsClientId=cid)))
         state = SimState(
@@ -570,8 +568,11 @@ class PyBulletBackend(SimBackend):
         if state.backend != self.name or state.scene_token != self._scene_token or not isinstance(
                 state.native, _Native):
             raise MomagenError("restore_state: this state was saved by another backend or before the last load_scene")
-        if state.native.epoch == self._epoch:
-            self._put_back(state)
+        native: _Native = state.native
+        if native.epoch == self._epoch:  # nothing stepped since the save: put back only what moved
+            bodies_moved, robot_moved = self._put_state(state, changed_only=True)
+            self._plain = self._plain and not bodies_moved and not (robot_moved and native.robot_in_contact)
+            self._sleepers.put_back(native.sleep)
             return
         self._epoch += 1
         self._plain = False
@@ -587,63 +588,61 @@ class PyBulletBackend(SimBackend):
         # (manifolds, friction anchors) are kept, not emptied: see the module docstring.
         p.performCollisionDetection(physicsClientId=self.client)
 
-    def _put_back(self, state: SimState) -> None:
-        """Undo what was done by hand since ``state`` was saved, no physics step having run since (a
-        sampler that teleported the robot or objects to look): only what moved is reset, grips are
-        remade only if they changed, and the sleep bookkeeping returns. Bullet's contact caches and
-        the sleep flags of the bodies not moved are those of the save, so the run then goes on as if
-        nothing had been done, bit for bit, provided no body moved and the robot touched nothing
-        (measured: pick_cup D0's passes equal their open-loop replays exactly). A body teleported
-        and put back, or a robot moved while in contact, changes Bullet's broadphase (the pair
-        order) and the run slightly (~0.2 mm): :attr:`pass_repeats` then turns False."""
-        native: _Native = state.native
-        cid, uid = self.client, self.robot_uid
-        if tuple((side, g.obj, g.frame_pos, g.frame_quat) for side, g in self._grips.items()) != native.grips:
-            self._plain = False
-            for side in list(self._grips):
-                self._release(side)
-            for side, obj, pos, quat in native.grips:
-                self._attach(side, obj, (pos, quat))
-        now = p.getJointStates(uid, self._movable, physicsClientId=cid)
-        for i, (q, qd), current in zip(self._movable, native.joints, now):
-            if (current[0], current[1]) != (q, qd):
-                self._plain = self._plain and not native.robot_in_contact
-                p.resetJointState(uid, i, q, qd, physicsClientId=cid)
-        for body, saved in zip(self._bodies.values(), native.bodies):
-            if p.getBasePositionAndOrientation(body.uid, physicsClientId=cid) + p.getBaseVelocity(
-                    body.uid, physicsClientId=cid) != saved:
-                self._plain = False
-                pos, quat, lin, ang = saved
-                p.resetBasePositionAndOrientation(body.uid, pos, quat, physicsClientId=cid)
-                p.resetBaseVelocity(body.uid, lin, ang, physicsClientId=cid)
-        self._sleepers.put_back(native.sleep)
-        self._targets = state.joint_targets.copy()
-        self._gripper_cmd = dict(zip(self.robot.arms, state.gripper_cmd))
-        self._squeezing = set(native.squeezing)
-        self._send_targets()
-
     @property
     def pass_repeats(self) -> bool:
         return self._plain
 
-    def _put_state(self, state: SimState) -> None:
-        """Every joint, body, grip and command of ``state`` (no physics step, no collision detection)."""
+    def _put_state(self, state: SimState, changed_only: bool = False) -> tuple[bool, bool]:
+        """Every joint, body, grip and command of ``state`` (no physics step, no collision detection).
+
+        With ``changed_only`` (a restore with no step since its save: a sampler's look undone) only
+        the joints and bodies that differ are reset and the grips remade only if they changed, so
+        Bullet's contact caches and the sleep flags of the bodies not moved stay those of the save;
+        the run then goes on bit for bit as if nothing had been done, provided no body moved and the
+        robot touched nothing (measured: pick_cup D0's passes equal their open-loop replays). A body
+        teleported and put back, or a robot moved while in contact, changes Bullet's broadphase (the
+        pair order) and the run slightly (0.24 mm in tidy_table D1). Returns whether a body or grip,
+        and whether a robot joint, was reset."""
         native: _Native = state.native
         cid, uid = self.client, self.robot_uid
-        for side in list(self._grips):
-            self._release(side)
-        for i, (q, qd) in zip(self._movable, native.joints):
-            p.resetJointState(uid, i, q, qd, physicsClientId=cid)
-        for body, (pos, quat, lin, ang) in zip(self._bodies.values(), native.bodies):
-            p.resetBasePositionAndOrientation(body.uid, pos, quat, physicsClientId=cid)
-            p.resetBaseVelocity(body.uid, lin, ang, physicsClientId=cid)
-        for side, obj, pos, quat in native.grips:
-            self._attach(side, obj, (pos, quat))
+        regrip = not changed_only or self._grip_frames() != native.grips
+        if regrip:
+            for side in list(self._grips):
+                self._release(side)
+        bodies_moved, robot_moved = changed_only and regrip, False  # a remade grip counts as a body moved
+        now = self._joint_states() if changed_only else ((None, None),) * len(self._movable)
+        for i, saved, current in zip(self._movable, native.joints, now):
+            if current != saved:
+                robot_moved = True
+                p.resetJointState(uid, i, *saved, physicsClientId=cid)
+        for body, saved in zip(self._bodies.values(), native.bodies):
+            if not changed_only or self._body_state(body.uid) != saved:
+                bodies_moved = True
+                pos, quat, lin, ang = saved
+                p.resetBasePositionAndOrientation(body.uid, pos, quat, physicsClientId=cid)
+                p.resetBaseVelocity(body.uid, lin, ang, physicsClientId=cid)
+        if regrip:
+            for side, obj, pos, quat in native.grips:
+                self._attach(side, obj, (pos, quat))
         self._targets = state.joint_targets.copy()
         self._gripper_cmd = dict(zip(self.robot.arms, state.gripper_cmd))
         self._step_count = native.step_count
         self._squeezing = set(native.squeezing)
         self._send_targets()
+        return bodies_moved, robot_moved
+
+    def _joint_states(self) -> tuple[tuple[float, float], ...]:
+        """(q, qd) of every movable joint of the robot, exactly as Bullet holds them."""
+        return tuple((s[0], s[1]) for s in p.getJointStates(self.robot_uid, self._movable, physicsClientId=self.client))
+
+    def _body_state(self, uid: int) -> tuple[tuple[float, ...], ...]:
+        """(position, quaternion, linear, angular velocity) of body ``uid``'s centre-of-mass frame."""
+        return (p.getBasePositionAndOrientation(uid, physicsClientId=self.client)
+                + p.getBaseVelocity(uid, physicsClientId=self.client))
+
+    def _grip_frames(self) -> tuple[tuple[str, str, tuple[float, ...], tuple[float, ...]], ...]:
+        """The assisted grips as (side, object, constraint frame position, quaternion)."""
+        return tuple((side, g.obj, g.frame_pos, g.frame_quat) for side, g in self._grips.items())
 
     def _apply_squeeze(self) -> None:
         """The squeeze torques for the next physics step (they last one step; see :meth:`step`)."""
@@ -655,7 +654,7 @@ class PyBulletBackend(SimBackend):
 
     # ---------------------------------------------------------------- sensing
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
-                    near: float = 0.05, far: float = 10.0, window: tuple[int, int, int, int] | None = None) -> CameraImage:
+                    near: float = 0.05, far: float = 10.0, window: Window | None = None) -> CameraImage:
         return render_tiny(self.client, T_world_camera, fov_y_deg, width, height, near, far, window)
 
     def ray_cast(self, origins: np.ndarray, ends: np.ndarray) -> RayHits:

@@ -15,7 +15,7 @@ import weakref
 import numpy as np
 import pybullet as p
 
-from momagen.sim_backends.base import CameraImage
+from momagen.sim_backends.base import CameraImage, Window
 from momagen.sim_backends.tiny_render import render_tiny
 from momagen.world.bodies import BodySpec, Shape
 from momagen.world.geometry import matrix_to_quat
@@ -91,5 +91,5 @@ class PyBulletMirror:
                                               physicsClientId=cid)
 
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
-                    near: float, far: float, window: tuple[int, int, int, int] | None = None) -> CameraImage:
+                    near: float, far: float, window: Window | None = None) -> CameraImage:
         return render_tiny(self.client, T_world_camera, fov_y_deg, width, height, near, far, window)

@@ -74,6 +74,7 @@ from momagen.sim_backends.base import (
     RayHits,
     SimBackend,
     SimState,
+    Window,
 )
 from momagen.sim_backends.pybullet_mirror import ROBOT_ID, PyBulletMirror
 from momagen.sim_backends.sapien_build import build_body, import_sapien, load_robot, matrix_of, pose_of
@@ -537,7 +538,7 @@ class SapienBackend(SimBackend):
 
     # ---------------------------------------------------------------- sensing
     def render_view(self, T_world_camera: np.ndarray, fov_y_deg: float, width: int, height: int,
-                    near: float = 0.05, far: float = 10.0, window: tuple[int, int, int, int] | None = None) -> CameraImage:
+                    near: float = 0.05, far: float = 10.0, window: Window | None = None) -> CameraImage:
         check_view(T_world_camera, width, height)
         assert self._mirror is not None
         self._mirror.pose(self.joint_positions(), {name: self.object_pose(name) for name in self._entities})

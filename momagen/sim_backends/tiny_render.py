@@ -13,9 +13,7 @@ import numpy as np
 import pybullet as p
 
 from momagen.errors import MomagenError
-from momagen.sim_backends.base import CameraImage
-
-Window = tuple[int, int, int, int]  # row, column, rows, columns of an image
+from momagen.sim_backends.base import CameraImage, Window
 
 
 def check_view(T_world_camera: np.ndarray, width: int, height: int) -> np.ndarray:

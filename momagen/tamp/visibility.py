@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from momagen.sim_backends.base import CameraImage, SimBackend
+from momagen.sim_backends.base import CameraImage, SimBackend, Window
 from momagen.world.bodies import BodySpec, shape_bounds
 from momagen.world.geometry import T_inv, T_look_at, make_T
 from momagen.world.robot import CameraSpec, RobotSpec
@@ -221,7 +221,7 @@ def body_corners(body: BodySpec) -> np.ndarray:
 
 
 def object_window(corners_world: np.ndarray, T_world_camera: np.ndarray, camera_spec: CameraSpec, width: int,
-                  height: int) -> tuple[int, int, int, int] | None:
+                  height: int) -> Window | None:
     """The part (row, column, rows, columns) of a ``width`` x ``height`` eyes image that holds every
     pixel an object with these bounding-box corners can cover; None when it covers none (behind the
     camera, past the far plane or out of the image). A pixel shows the object only if its centre
