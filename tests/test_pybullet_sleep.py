@@ -95,15 +95,15 @@ def test_sleeping_bodies_wake_when_moved_or_hit(spec, scene):
 
 def test_restore_repeats_the_run_whatever_slept_in_between(spec, scene):
     """Save while everything is awake and restore when bodies sleep, and the other way round: the
-    restore wakes everything and the run repeats (to 5 mm, 1.4 mm here: PyBullet's contact caches are not
-    part of a state, see ``PyBulletBackend``); a save changes nothing, sleep included."""
+    restore brings back what slept at the save and the run repeats bit for bit (Bullet's sleep
+    timers cannot be set: the restore re-runs the calls since the load); a save changes nothing,
+    sleep included."""
     with make_backend("pybullet", spec) as sim:
         sim.load_scene(scene)
         q = sim.joint_positions()
         T = sim.object_pose("cup")
-        # Falls, then rests. (From 0.1 m, and without saves, it keeps rocking at 0.01 rad/s on the
-        # table's four contact points and never sleeps; the old saves, which emptied the contact
-        # caches, settled it.)
+        # Falls, then rests. (From 0.1 m it keeps rocking at 0.01 rad/s on the table's four contact
+        # points and never sleeps.)
         sim.set_object_pose("cup", T_from_xyz_rpy(T[:3, 3] + [0.0, 0.0, 0.05]))
 
         def run(steps):
@@ -118,7 +118,7 @@ def test_restore_repeats_the_run_whatever_slept_in_between(spec, scene):
         assert "cup" in asleep(sim)
         sim.restore_state(awake)
         assert sim._sleepers.sleeping == []
-        assert np.abs(first - run(60)).max() < 5e-3
+        assert np.array_equal(first, run(60))
 
         assert asleep(sim) == MOVERS  # (the parcel on the base is touched by the robot)
         sleeping = sim.save_state()
@@ -126,18 +126,10 @@ def test_restore_repeats_the_run_whatever_slept_in_between(spec, scene):
         sim.set_object_pose("plate", T_from_xyz_rpy(sim.object_pose("plate")[:3, 3] + [0.0, 0.0, 0.05]))
         second = run(40)
         sim.restore_state(sleeping)
-        assert sim._sleepers.sleeping == []  # woken, and where they slept
-        assert all(np.allclose(sim.object_pose(n), T, atol=1e-9) for n, T in sleeping.object_poses.items())
+        assert asleep(sim) == MOVERS  # asleep again, where they slept
+        assert all(np.array_equal(sim.object_pose(n), T) for n, T in sleeping.object_poses.items())
         sim.set_object_pose("plate", T_from_xyz_rpy(sim.object_pose("plate")[:3, 3] + [0.0, 0.0, 0.05]))
-        again = run(40)
-        # The dropped plate lands again (its bounce differs by up to 2 cm: here everything is
-        # awake); the bodies that slept do not move when woken.
-        row = len(sim.joint_positions())  # a row: the joints, then the 4x4 poses of MOVERS
-        z = row + 16 * MOVERS.index("plate") + 11
-        assert abs(second[-1, z] - again[-1, z]) < 5e-3
-        for k, name in enumerate(MOVERS):
-            if name != "plate":
-                assert np.abs(again[:, row + 16 * k:row + 16 * (k + 1)] - sleeping.object_poses[name].ravel()).max() < 1e-3
+        assert np.array_equal(second, run(40)) and sim.pass_repeats
 
 
 def test_sleeping_can_be_switched_off_and_old_recordings_replay_without_it(spec, scene):

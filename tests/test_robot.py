@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from momagen.errors import SpecError, UnknownNameError
+from momagen.planning.collision import check_keyframes
 from momagen.world.robot import GROUPS, available_robots, load_robot
 
 R1_DIR = Path(__file__).resolve().parents[1] / "momagen" / "robots" / "r1"
@@ -98,6 +99,16 @@ def test_malformed_spec_names_the_field(tmp_path, edit, field, words):
         load_robot(path)
     assert err.value.field == field
     assert str(path) in str(err.value) and words in str(err.value)
+
+
+def test_a_self_colliding_keyframe_is_an_error_naming_it(tmp_path):
+    """Checked when a task loads its robot (the check needs the planning world)."""
+    check_keyframes(load_robot(write_spec(tmp_path, lambda d: None)))
+    path = write_spec(tmp_path, lambda d: d["keyframes"]["untucked"].update(left_arm=[0.22, -0.67, -2.59, -2.9, 1.03, 1.36]))
+    with pytest.raises(SpecError) as err:
+        check_keyframes(load_robot(path))
+    assert err.value.field == "keyframes.untucked" and str(path) in str(err.value)
+    assert "left_arm_link3 with torso_link4" in str(err.value)
 
 
 def test_broken_yaml_and_urdf(tmp_path):

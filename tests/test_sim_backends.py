@@ -353,8 +353,8 @@ def test_a_save_never_changes_the_run(name, spec, scene, kin, grasp_mode):
     plate pinched by its rim would tilt in the hand at every snapshot of the search. (An exact
     backend may reset its solver caches at a save to make its restores exact.)"""
     with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
-        if sim.exact_restore:
-            pytest.skip(f"{name} restores exactly; its saves may reset solver caches")
+        if sim.save_changes_run:
+            pytest.skip(f"{name}'s saves reset solver caches")
         sim.load_scene(scene)
         actions = _grasp_and_lift(sim, spec, kin)
         plain = _trajectory(sim, actions)
@@ -371,7 +371,7 @@ def test_a_save_never_changes_the_run(name, spec, scene, kin, grasp_mode):
 def test_looking_in_a_state_saver_leaves_a_plain_run_plain(name, spec, scene, kin):
     """A sampler's teleport of the robot, undone by its state saver with no step in between, leaves
     the run bit for bit what it would have been, and the backend still vouches for it
-    (``pass_repeats``); a teleported object, or a restore after steps, ends that on PyBullet."""
+    (``pass_repeats``); a teleported object ends that on PyBullet, a restore after steps does not."""
     with make_backend(name, spec, BackendConfig(grasp_mode="physical")) as sim:
         sim.load_scene(scene)
         actions = _grasp_and_lift(sim, spec, kin)
@@ -384,7 +384,7 @@ def test_looking_in_a_state_saver_leaves_a_plain_run_plain(name, spec, scene, ki
             sim.render(spec.head_camera, 32, 32)
         looked += _trajectory(sim, actions[5:])
         assert sim.pass_repeats
-        if sim.exact_restore:  # SAPIEN resumes from the blob its save packed (1.3 mm off once the fingers touch)
+        if sim.save_changes_run:  # SAPIEN resumes from the blob its save packed (1.3 mm off once the fingers touch)
             assert np.abs(np.array(plain) - np.array(looked)).max() < 5e-3
             return
         assert all(np.array_equal(a, b) for a, b in zip(plain, looked))
@@ -394,16 +394,48 @@ def test_looking_in_a_state_saver_leaves_a_plain_run_plain(name, spec, scene, ki
         sim.load_scene(scene)
         start = sim.save_state()
         sim.step(actions[0])
-        assert sim.pass_repeats
         sim.restore_state(start)
-        assert not sim.pass_repeats
+        assert sim.pass_repeats  # restores are exact: the run is again what its actions give
+
+
+@pytest.mark.parametrize("grasp_mode", GRASP_MODES)
+def test_a_look_while_holding_leaves_the_run_as_it_was(name, spec, scene, kin, grasp_mode):
+    """A look (``looking()``) starts from the world as it is, may move the robot and what it holds
+    anywhere, and the run goes on as without it, still vouched for (``pass_repeats``): on PyBullet
+    bit for bit, where the same teleports in a state saver end the vouching (the cup in the hand)."""
+    with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
+        sim.load_scene(scene)
+        actions = _grasp_and_lift(sim, spec, kin)
+        plain = _trajectory(sim, actions)
+        sim.load_scene(scene)
+        _grasp_and_lift(sim, spec, kin)
+        looked = _trajectory(sim, actions[:50])  # lifting the cup
+        q, cup = sim.joint_positions(), sim.object_pose("cup")
+        far = make_T((3.0, 3.0, 1.0))
+        with sim.looking() as world:
+            assert np.allclose(world.joint_positions(), q) and np.allclose(world.object_pose("cup"), cup)
+            world.set_robot_q(spec.keyframe_q("canonical", (2.0, 1.0, 0.5)))
+            world.set_object_pose("cup", far)
+            seen = world.ray_cast(far[None, :3, 3] + (0.0, 0.0, 1.0), far[None, :3, 3] - (0.0, 0.0, 1.0))
+            assert seen.body_id[0] == world.object_id("cup")
+            world.render(spec.head_camera, 32, 32)
+        assert np.array_equal(sim.joint_positions(), q) and np.array_equal(sim.object_pose("cup"), cup)
+        looked += _trajectory(sim, actions[50:])
+        assert sim.pass_repeats and sim.held_object("left") == "cup"
+        if sim.save_changes_run:  # the look is a state saver here (SAPIEN resumes from its save's blob)
+            assert np.abs(np.array(plain) - np.array(looked)).max() < 5e-3
+            return
+        assert all(np.array_equal(a, b) for a, b in zip(plain, looked))
+        with sim.state_saver():
+            sim.set_robot_q(spec.keyframe_q("canonical", (2.0, 1.0, 0.5)))
+        assert not sim.pass_repeats  # the robot moved while touching the cup
 
 
 @pytest.mark.parametrize("grasp_mode", GRASP_MODES)
 def test_restore_returns_the_saved_state_and_repeats_the_run(name, spec, scene, kin, grasp_mode):
     """Joint and body states come back exactly; the run after a restore repeats bit for bit where
-    the backend says so (``exact_restore``), else it repeats the grasp and lift to within 5 mm
-    (PyBullet: 2.9 mm at most, in the assisted grasp's lift)."""
+    the backend says so (``exact_restore``: both shipped backends), else the grasp and lift to
+    within 5 mm."""
     with make_backend(name, spec, BackendConfig(grasp_mode=grasp_mode)) as sim:
         sim.load_scene(scene)
         actions = _grasp_and_lift(sim, spec, kin)

@@ -181,7 +181,7 @@ class AttemptRunner:
         vis, audit = None, None
         if result.success and result.demo is not None:
             result.demo.annotation = annotation_for(task, result.marks)
-            vouched = backend.pass_repeats  # before the visibility metric's teleports
+            vouched = backend.pass_repeats
             vis = kept_visibility(backend, task, result.demo, result.nav_steps, config)
             t2 = time.perf_counter()
             result.parts["renders"] += t2 - t1

@@ -31,7 +31,7 @@ import fcl
 import numpy as np
 import pinocchio as pin
 
-from momagen.errors import UnknownNameError
+from momagen.errors import SpecError, UnknownNameError
 from momagen.world.bodies import BodySpec
 from momagen.world.robot import RobotSpec
 from momagen.world.scene import SceneSpec
@@ -377,7 +377,7 @@ class CollisionWorld:
         """Minimum signed distance (m) over the checked self pairs (held bodies included); negative when
         in contact (minus the deepest penetration depth)."""
         at = _AtQ(self, self._regressor(q))
-        bound = np.linalg.norm(at.S @ self._C @ self._PT, axis=0) - self._R
+        bound = np.linalg.norm(self._pair_offsets((at.S @ self._C).T), axis=1) - self._R
         return _min_distance(bound, lambda p: self._self_hit(p, at, distance=True))
 
     @_timed_query
@@ -436,10 +436,7 @@ class CollisionWorld:
             self._C[4 * p.joint - 4: 4 * p.joint, m] = self._Q[m, :, 3]
         self._rb = np.array([p.bound for p in self._moving])
         pairs = [(i, j) for i, j in combinations(range(M), 2) if not self._skip(self._moving[i], self._moving[j])]
-        self._pa, self._pb = ([v[k] for v in pairs] for k in (0, 1))
-        self._PT = np.zeros((M, len(pairs)))  # centres @ PT = centre differences of the checked self pairs
-        self._PT[self._pa, np.arange(len(pairs))] = 1.0
-        self._PT[self._pb, np.arange(len(pairs))] = -1.0
+        self._pa, self._pb = (np.array([v[k] for v in pairs], np.intp) for k in (0, 1))
         self._R = self._rb[self._pa] + self._rb[self._pb]
         self._R2 = self._R**2
         self._gmodel.removeAllCollisionPairs()
@@ -503,8 +500,14 @@ class CollisionWorld:
 
     def _self_candidates(self, X: np.ndarray) -> Iterator[int]:
         """Indices of the checked self pairs whose bounding spheres overlap (``X = S @ K``)."""
-        D = X[:, : len(self._moving)] @ self._PT
-        return iter((np.einsum("ij,ij->j", D, D) <= self._R2).nonzero()[0].tolist())
+        D = self._pair_offsets(X[:, : len(self._moving)].T)
+        return iter((np.einsum("ij,ij->i", D, D) <= self._R2).nonzero()[0].tolist())
+
+    def _pair_offsets(self, centres: np.ndarray) -> np.ndarray:
+        """(P, 3) centre differences of the checked self pairs from the (M, 3) primitive centres. (A
+        gather, not a matmul with a +-1 pair matrix: with two held plates of 25 shapes there are
+        2,400 pairs and the (M, P) matrix costs 3x the gather.)"""
+        return centres[self._pa] - centres[self._pb]
 
     def _scene_candidates(self, X: np.ndarray, rows: np.ndarray | None = None) -> Iterator[tuple[int, int]]:
         """(moving, static) pairs not allowed by the ACM whose bounding sphere and AABB overlap, for the
@@ -553,3 +556,16 @@ class CollisionWorld:
             M = self._data.oMi[j]
             if not (np.allclose(S[:, j - 1, 0], M.translation) and np.allclose(S[:, j - 1, 1:], M.rotation)):
                 raise RuntimeError("pinocchio's static regressor no longer returns the joint frames")
+
+
+def check_keyframes(spec: RobotSpec) -> None:
+    """No keyframe of ``spec`` (grippers open, base at the origin) has the robot collide with itself:
+    the search starts, retracts and carries in them, so one that does fails every plan. A
+    :class:`~momagen.errors.SpecError` naming ``robot.yaml``, the keyframe and the link pairs."""
+    world = CollisionWorld(spec)
+    for name in spec.keyframes:
+        pairs = world.check(spec.keyframe_q(name)).self_pairs
+        if pairs:
+            raise SpecError(spec.spec_path, f"keyframes.{name}",
+                            "the robot collides with itself there (" + ", ".join(f"{a} with {b}" for a, b in pairs)
+                            + "): change the keyframe, or list a pair that may touch in collision_ignore")

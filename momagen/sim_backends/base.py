@@ -327,20 +327,23 @@ class SimBackend(abc.ABC):
     """What renders :meth:`render_view` (``pybullet_tiny``, ``pybullet_mirror``, ...), for dataset
     attributes: images from different renderers differ."""
     exact_restore: ClassVar[bool] = True
-    """Whether restoring a state and stepping repeats what followed its save bit for bit (a save
-    may then reset solver caches, changing the run slightly: SAPIEN resumes from its packed blob).
-    A backend whose engine keeps caches it cannot save (PyBullet's contact manifolds) sets False:
-    its saves must never change the run, and restoring repeats it only approximately. Every
-    backend restores joint and body states exactly."""
+    """Whether restoring a state and stepping repeats what followed its save bit for bit (PyBullet,
+    whose contact caches cannot be saved, restores by re-running the calls since the load; SAPIEN
+    resumes from its packed blob). A backend that cannot sets False: restoring then repeats the run
+    only approximately, and :attr:`pass_repeats` must say so. Every backend restores joint and body
+    states exactly."""
+    save_changes_run: ClassVar[bool] = False
+    """Whether a save may change the run it is taken in (SAPIEN: its save resumes from the blob it
+    packed, resetting solver caches, 1.3 mm off once the fingers touch the cup). PyBullet's saves
+    change nothing."""
 
     @property
     def pass_repeats(self) -> bool:
         """Whether the run since the last :meth:`load_scene` (its saves, restores and teleports
-        undone included) is what its actions give when replayed from the scene, to within this
-        backend's restore exactness: always with :attr:`exact_restore`; a backend without it says
-        per run (PyBullet: until a restore after steps, or a teleport undone that moved a body or
-        the robot while it touched something). The replay audit re-runs every demo whose pass
-        does not."""
+        undone included) is what its actions give when replayed from the scene: by default
+        :attr:`exact_restore`; a backend whose undone teleports can change the run says per run
+        (PyBullet: until a teleport undone moved a body, or the robot while it touched something).
+        The replay audit re-runs every demo whose pass it is not."""
         return self.exact_restore
 
     def __init__(self, robot: RobotSpec, config: BackendConfig | None = None) -> None:
@@ -477,6 +480,16 @@ class SimBackend(abc.ABC):
             yield state
         finally:
             self.restore_state(state)
+
+    @contextmanager
+    def looking(self) -> Iterator[SimBackend]:
+        """A world to look in: the current scene, robot and objects, in which a sampler may teleport
+        (``set_robot_q``, ``set_object_pose``) and sense (``render``, ``ray_cast``, ``link_pose``)
+        while this world's run stays as it is. Here: this backend inside a :meth:`state_saver`,
+        which with :attr:`exact_restore` leaves the run exactly as it was; a backend without it
+        gives a separate world (PyBullet: a second client). Steps taken in it are not allowed."""
+        with self.state_saver():
+            yield self
 
     # ---------------------------------------------------------------- sensing
     def render(self, camera: str, width: int | None = None, height: int | None = None,

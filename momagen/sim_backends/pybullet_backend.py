@@ -31,22 +31,21 @@ Things about PyBullet that this module works around:
 * Bullet caches contact points between steps (a persistent manifold per body pair gains about
   one point per step, up to four, with its friction anchors), and ``saveState``/``restoreState``
   do not bring them back faithfully (a compound body's contact manifolds are all restored from
-  the first saved one). Here a state is the exact joint and body states plus the backend's own
-  state; the caches are neither saved nor emptied. So a save never changes the run (saving
-  midway and going on is bit-identical to not saving), and a restore puts every joint and body
-  exactly where it was, but the steps after it start from the caches the simulator has then and
-  repeat what followed the save only approximately (deterministically: the same calls give the
-  same run). Emptying the caches instead (this backend did, to make restore-then-step exact) costs
-  a held object every point but one per finger: a plate pinched by its rim tilts in the hand at
-  each save or restore, and put_dishes_away's source demo, replayed with a save and restore every
-  97 steps, drops plate_b 0.32 m off the stack, where without them, or with caches kept, it stacks.
-  A restore with no physics step since its save (a sampler that teleported the robot to look, in
-  a ``state_saver``) only puts back what moved, with no step and no collision detection, so the
-  run goes on exactly as if nothing had been done when no body moved and the robot touched nothing;
-  :attr:`PyBulletBackend.pass_repeats` says whether the run since the load is still such a plain run.
+  the first saved one); sleep timers cannot be read or set at all. Emptying the caches instead
+  costs a held object every point but one per finger: a plate pinched by its rim tilts in the
+  hand, and put_dishes_away's source demo, replayed with a save and restore every 97 steps,
+  dropped plate_b 0.32 m off the stack. So a save is the exact joint and body states, the
+  backend's own state and the journal of every call that changed the run since the load (steps,
+  teleports, put-backs); it never changes the run. A restore after steps loads the scene again
+  and makes those calls again, which gives the saved run bit for bit, caches and sleep included
+  (Bullet is deterministic), at the cost of re-simulating the steps since the load (measured:
+  put_dishes_away and tidy_table attempts restore at most about once, to step 0 or to half way).
+  A restore with no physics step since its save (a teleport undone) only puts back what moved,
+  with no step and no collision detection, so the run goes on exactly as if nothing had been done
+  when no body moved and the robot touched nothing: :attr:`PyBulletBackend.pass_repeats` says
+  whether the run since the load is still what its actions give. The samplers' looks never touch
+  the run: they are taken in a second client (:meth:`PyBulletBackend.looking`).
 * Resting bodies sleep (``BackendConfig.sleep_after_s``; :mod:`momagen.sim_backends.pybullet_sleep`).
-  Bullet's sleep timers cannot be read or set, so restoring also wakes every body and
-  zero its timer, with one extra physics step whose motion the restore then overwrites.
 * ``rayTestBatch`` returns one result fewer than asked for a batch of exactly its maximum size,
   and refuses larger ones: rays go in chunks one smaller.
 * Only the TinyRenderer works without a GPU (EGL renders blank images); shadows are off. It
@@ -58,6 +57,8 @@ from __future__ import annotations
 
 import itertools
 import weakref
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -126,6 +127,7 @@ class _Native:
     epoch: int = -1  # the backend's epoch at the save: equal now means no step or restore since
     sleep: tuple = ()  # the Sleepers' bookkeeping at the save
     robot_in_contact: bool = True  # whether the robot touched anything at the save
+    journal: tuple = ()  # every call that changed the run from the load to the save (see restore_state)
 
 
 def _disconnect(client: int) -> None:
@@ -139,7 +141,7 @@ class PyBulletBackend(SimBackend):
 
     name = "pybullet"
     renderer = "pybullet_tiny"
-    exact_restore = False  # contact caches are not part of a state (see the module docstring)
+    exact_restore = True  # by re-running the calls since the load (see restore_state)
 
     @classmethod
     def solver_settings(cls, config: BackendConfig) -> dict[str, Any]:
@@ -159,6 +161,9 @@ class PyBulletBackend(SimBackend):
         self._step_count = 0
         self._epoch = 0  # +1 at every load, control step and full restore (see restore_state)
         self._plain = True  # see pass_repeats
+        self._journal: list[tuple] = []  # every call that changed the run since the load
+        self._query: PyBulletBackend | None = None  # the world looks are taken in (see looking)
+        self._query_token = 0  # the scene token of this backend's load that the query world holds
         self._prepare_action_map()
 
     # ---------------------------------------------------------------- lifecycle
@@ -167,6 +172,8 @@ class PyBulletBackend(SimBackend):
         return self._finalizer.alive
 
     def close(self) -> None:
+        if self._query is not None:
+            self._query.close()
         self._finalizer()
         self._scene = None
 
@@ -176,6 +183,11 @@ class PyBulletBackend(SimBackend):
         if self.robot.name in scene.names:
             raise SpecError("<scene>", f"bodies.{self.robot.name}",
                             f"a body may not be named like the robot ('{self.robot.name}')")
+        self._build(scene)
+        self._scene_token = next(_SCENE_TOKENS)
+
+    def _build(self, scene: SceneSpec) -> None:
+        """The world of ``scene`` as a load leaves it (the scene token is the caller's)."""
         cid, cfg = self.client, self.config
         p.resetSimulation(physicsClientId=cid)
         p.setPhysicsEngineParameter(fixedTimeStep=1.0 / cfg.physics_hz, numSubSteps=0,
@@ -190,11 +202,11 @@ class PyBulletBackend(SimBackend):
         self._dynamic_uids = {b.uid for b in self._bodies.values() if not b.spec.is_static}
         self._sleepers = Sleepers(cid, self._dynamic_uids, round(cfg.sleep_after_s * cfg.control_hz))
         self._scene = scene
-        self._scene_token = next(_SCENE_TOKENS)
         self._step_count = 0
         self._epoch += 1
         self._plain = True
         self.set_robot_q(self.robot.keyframe_q(scene.robot_keyframe, scene.robot_base_xyyaw))
+        self._journal = []
         # Ray casts right after loading miss parts of bodies until the broadphase has run once.
         p.performCollisionDetection(physicsClientId=self.client)
 
@@ -315,8 +327,9 @@ class PyBulletBackend(SimBackend):
         return self._step_count * self.control_dt
 
     def step(self, action: np.ndarray) -> None:
-        a = self.check_action(action)
+        a = self.check_action(action).copy()
         self.scene  # noqa: B018 - raises if no scene is loaded
+        self._journal.append(("step", a))
         # An assisted grip holds its fingers where they closed on the object (see _attach).
         self._targets = self._targets_of(a, self._grips if self.config.assisted_hold_fingers else ())
         if self.config.grasp_mode == "assisted":
@@ -511,9 +524,10 @@ class PyBulletBackend(SimBackend):
 
     # ---------------------------------------------------------------- writes
     def set_robot_q(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
-        q = self.check_q(q)
-        qd = np.zeros_like(q) if qd is None else self.check_q(qd)
+        q = self.check_q(q).copy()
+        qd = np.zeros_like(q) if qd is None else self.check_q(qd).copy()
         self.scene  # noqa: B018 - raises if no scene is loaded
+        self._journal.append(("q", q, qd))
         cid, uid = self.client, self.robot_uid
         carried = {side: (g, T_inv(self.link_pose(self.arm(side).palm_link)) @ self.object_pose(g.obj))
                    for side, g in self._grips.items()}
@@ -538,6 +552,7 @@ class PyBulletBackend(SimBackend):
         T = np.asarray(T_world_body, dtype=float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise MomagenError(f"set_object_pose('{name}'): expected a finite 4x4 transform, got shape {T.shape}")
+        self._journal.append(("pose", name, T.copy()))
         for side in [s for s, g in self._grips.items() if g.obj == name]:
             self._release(side)
         if self._squeezing:  # the squeezed object may be gone: close on position control again
@@ -553,7 +568,7 @@ class PyBulletBackend(SimBackend):
         native = _Native(self._step_count, frozenset(self._squeezing), self._joint_states(),
                          tuple(self._body_state(b.uid) for b in self._bodies.values()), self._grip_frames(),
                          self._epoch, self._sleepers.bookkeeping(),
-                         bool(p.getContactPoints(bodyA=uid, physicsClientId=cid)))
+                         bool(p.getContactPoints(bodyA=uid, physicsClientId=cid)), tuple(self._journal))
         state = SimState(
             backend=self.name, scene_token=self._scene_token, time_s=self.time_s, q=self.joint_positions(),
             qd=self.joint_velocities(),
@@ -570,27 +585,62 @@ class PyBulletBackend(SimBackend):
             raise MomagenError("restore_state: this state was saved by another backend or before the last load_scene")
         native: _Native = state.native
         if native.epoch == self._epoch:  # nothing stepped since the save: put back only what moved
-            bodies_moved, robot_moved = self._put_state(state, changed_only=True)
-            self._plain = self._plain and not bodies_moved and not (robot_moved and native.robot_in_contact)
-            self._sleepers.put_back(native.sleep)
+            self._put_back(state)
             return
-        self._epoch += 1
-        self._plain = False
-        self._put_state(state)
-        # The canonical sleep state takes one physics step (see pybullet_sleep). It is taken here, at
-        # the restored state, and overwritten: a step in the configuration being left (a sampler's
-        # set_robot_q in a state_saver, say) would run collision detection there, drop the contact
-        # manifolds of every grasp it pulled apart, and leave a squeezed plate one new point per
-        # finger (or none) at the restored state, from which it slips out of the hand.
-        if self._sleepers.reset(before_step=self._apply_squeeze):
-            self._put_state(state)
-        # Contact points of the restored poses for contacts()/held_object(); Bullet's contact caches
-        # (manifolds, friction anchors) are kept, not emptied: see the module docstring.
-        p.performCollisionDetection(physicsClientId=self.client)
+        # Bullet's contact caches (manifolds, friction anchors) and sleep timers cannot be saved or
+        # set, so the run is rebuilt: the scene loaded again and every call up to the save made
+        # again, which gives the saved run bit for bit (Bullet is deterministic), caches included.
+        self._build(self.scene)
+        for call in native.journal:
+            if call[0] == "step":
+                self.step(call[1])
+            elif call[0] == "q":
+                self.set_robot_q(call[1], call[2])
+            elif call[0] == "pose":
+                self.set_object_pose(call[1], call[2])
+            else:
+                self._put_back(call[1])
+        if self._joint_states() != native.joints or any(
+                self._body_state(b.uid) != saved for b, saved in zip(self._bodies.values(), native.bodies)):
+            raise MomagenError("pybullet backend: re-running the calls since the load did not give the saved "
+                               "state (a call that changes the run is missing from the journal)")
+
+    def _put_back(self, state: SimState) -> None:
+        """Undo what was done since ``state`` was saved with no physics step in between (a sampler's
+        teleport): only what differs is reset (see :meth:`_put_state`)."""
+        native: _Native = state.native
+        bodies_moved, robot_moved = self._put_state(state, changed_only=True)
+        self._plain = self._plain and not bodies_moved and not (robot_moved and native.robot_in_contact)
+        self._sleepers.put_back(native.sleep)
+        self._journal.append(("put", replace(state, native=replace(native, journal=()))))  # not nested
 
     @property
     def pass_repeats(self) -> bool:
         return self._plain
+
+    @contextmanager
+    def looking(self) -> Iterator[SimBackend]:
+        """Looks are taken in a second PyBullet client holding the same scene (loaded at the first
+        look after each load), into which the robot, the bodies and the assisted grips are copied at
+        every look (only what differs is reset). A look here, even put back exactly, would remove
+        the broadphase pairs of everything it pulled apart, and with them their contact manifolds
+        (a held plate's friction points), and the run would change; there it changes nothing.
+        Its renders count in this backend's ``render_s``."""
+        query = self._query
+        if query is None:
+            query = self._query = PyBulletBackend(self.robot, replace(self.config, gui=False))
+        if self._query_token != self._scene_token:
+            query.load_scene(self.scene)
+            self._query_token = self._scene_token
+            if (query.robot_uid, [b.uid for b in query._bodies.values()]) != (
+                    self.robot_uid, [b.uid for b in self._bodies.values()]):
+                raise MomagenError("pybullet backend: the query world numbered the scene's bodies differently")
+        query._put_state(self.save_state(), changed_only=True)
+        render_s = query.render_s
+        try:
+            yield query
+        finally:
+            self.render_s += query.render_s - render_s
 
     def _put_state(self, state: SimState, changed_only: bool = False) -> tuple[bool, bool]:
         """Every joint, body, grip and command of ``state`` (no physics step, no collision detection).

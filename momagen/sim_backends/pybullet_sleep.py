@@ -16,17 +16,13 @@ touches it. :class:`Sleepers` decides when a body sleeps and keeps that decision
 * A body moved by hand (``set_object_pose``) is woken (it may then wait one physics step before it
   falls).
 * Bullet's sleep timers and sleep flags cannot be read or set, and a woken body only starts moving
-  one physics step later. So a restored state cannot carry them; instead every restore starts
-  from one canonical sleep state: all bodies awake with their timers at zero. :meth:`reset` gets
-  there with one physics step taken with sleeping disabled, whose motion the caller then
-  overwrites with the exact state it restores. A save leaves sleep alone (it never changes the
-  run), so what sleeps after a restore can differ from what slept after the save: one more reason
-  why PyBullet's restores repeat a run only approximately.
+  one physics step later. So a state cannot carry them: the backend's restore re-runs the calls
+  since the load instead (see ``PyBulletBackend.restore_state``), which gives them back exactly.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 
 import pybullet as p
 
@@ -46,7 +42,6 @@ class Sleepers:
         self.uids = sorted(uids) if self.rest_steps > 0 else []
         self._rest = dict.fromkeys(self.uids, 0)
         self._awake: set[int] = set()  # bodies with sleeping disabled until they are left alone
-        self._dirty = False  # hidden sleep state may differ from the canonical one
         for uid in self.uids:
             p.changeDynamics(uid, -1, activationState=_ENABLE, sleepThreshold=REST_SPEED ** 2,
                              physicsClientId=client)
@@ -61,7 +56,7 @@ class Sleepers:
         send bodies that rested long enough to sleep."""
         if not self.uids:
             return
-        cid, self._dirty = self.client, True
+        cid = self.client
         near = set(held)  # held, touched by the robot, or resting on such a body (transitively)
         frontier = [robot_uid, *near]
         while frontier:
@@ -90,41 +85,21 @@ class Sleepers:
             else:
                 self._rest[uid] = 0
 
-    def bookkeeping(self) -> tuple[tuple[tuple[int, int], ...], frozenset[int], bool]:
-        """This object's own state (rest counts, bodies kept awake, dirty), for :meth:`put_back`."""
-        return tuple(self._rest.items()), frozenset(self._awake), self._dirty
+    def bookkeeping(self) -> tuple[tuple[tuple[int, int], ...], frozenset[int]]:
+        """This object's own state (rest counts, bodies kept awake), for :meth:`put_back`."""
+        return tuple(self._rest.items()), frozenset(self._awake)
 
-    def put_back(self, kept: tuple[tuple[tuple[int, int], ...], frozenset[int], bool]) -> None:
+    def put_back(self, kept: tuple[tuple[tuple[int, int], ...], frozenset[int]]) -> None:
         """Return to :meth:`bookkeeping` ``kept``, taken when no physics step has run since: a body
         woken by hand in between that was not kept awake then may sleep again as before."""
-        rest, awake, dirty = kept
+        rest, awake = kept
         for uid in self._awake - awake:
             p.changeDynamics(uid, -1, activationState=_ENABLE, physicsClientId=self.client)
-        self._rest, self._awake, self._dirty = dict(rest), set(awake), dirty
+        self._rest, self._awake = dict(rest), set(awake)
 
     def wake(self, uid: int) -> None:
         """Body ``uid`` was moved by hand: wake it and restart its rest count."""
         if uid in self._rest:
             self._rest[uid] = 0
             self._awake.add(uid)
-            self._dirty = True
             p.changeDynamics(uid, -1, activationState=_KEEP_AWAKE, physicsClientId=self.client)
-
-    def reset(self, before_step: Callable[[], None] | None = None) -> bool:
-        """Bring the hidden sleep state to the canonical one (all awake, timers zero) with one physics
-        step (``before_step`` is called just before it). The step moves things: the caller must set
-        every joint and body state afterwards. False when nothing was to do (no step taken)."""
-        if not self._dirty:
-            return False
-        cid = self.client
-        for uid in self.uids:
-            p.changeDynamics(uid, -1, activationState=_KEEP_AWAKE, physicsClientId=cid)
-        if before_step is not None:
-            before_step()
-        p.stepSimulation(physicsClientId=cid)
-        for uid in self.uids:
-            p.changeDynamics(uid, -1, activationState=_ENABLE, physicsClientId=cid)
-        self._rest = dict.fromkeys(self.uids, 0)
-        self._awake = set()
-        self._dirty = False
-        return True

@@ -136,6 +136,7 @@ class SapienBackend(SimBackend):
     name = "sapien"
     renderer: ClassVar[str] = "pybullet_mirror"
     """What renders the cameras: a PyBullet TinyRenderer mirror of the SAPIEN poses."""
+    save_changes_run = True  # a save resumes from the blob it packed (see the module docstring)
 
     @classmethod
     def solver_settings(cls, config: BackendConfig) -> dict[str, Any]:

@@ -161,7 +161,8 @@ class Commander:
     def restore(self, snap: Snapshot) -> None:
         """Back to ``snap``: simulator state, recorded steps, commands, marks and checker, then the planning world."""
         self.keep_if_longest()
-        self.backend.restore_state(snap.sim)
+        with self.tree.timed("simulation"):  # PyBullet restores by re-running the steps since the load
+            self.backend.restore_state(snap.sim)
         self.steps.truncate(snap.steps)
         del self.step_s[snap.steps:]
         self.q_cmd, self.grippers = snap.q_cmd, snap.grippers

@@ -60,10 +60,9 @@ class Navigator:
                                                        np.random.default_rng(0))
         T_obj = self.backend.object_pose(obj)
         points = points_body @ T_obj[:3, :3].T + T_obj[:3, 3]
-        with self.backend.state_saver():
-            self.backend.set_robot_q(q)
-            T_cam = self.backend.link_pose(cam.frame)
-            return float(visibility.visible_fraction(self.backend, cam, T_cam, points, self.backend.object_id(obj)))
+        with self.backend.looking() as world:
+            world.set_robot_q(q)
+            return float(visibility.visible_fraction(world, cam, world.link_pose(cam.frame), points, world.object_id(obj)))
 
     def stances(self, i: int, flat_targets: Sequence[tuple[str, np.ndarray]], look_point: np.ndarray,
                 look_object: str) -> list[samplers.BaseCandidate]:
@@ -369,9 +368,9 @@ class Navigator:
         (N, 2) floor points, the robot and what it holds being out of the way."""
         cam = self.spec.cameras[self.spec.head_camera]
         backend = self.backend
-        with backend.state_saver():
-            backend.set_robot_q(q_drive)
-            eye = backend.link_pose(cam.frame)[:3, 3]
+        with backend.looking() as world:
+            world.set_robot_q(q_drive)
+            eye = world.link_pose(cam.frame)[:3, 3]
         base_xy, yaw = q_drive[self.base_idx[:2]], float(q_drive[self.base_idx[2]])
         ahead = float(np.dot(eye[:2] - base_xy, [math.cos(yaw), math.sin(yaw)]))
         points_body = visibility.object_surface_points(self.scene.body(obj), self.config.visibility_points // 3,
@@ -385,13 +384,13 @@ class Navigator:
             toward = point[:2] - xy
             toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
             eyes = np.column_stack([xy + ahead * toward, np.full(len(xy), eye[2])])
-            with backend.state_saver():
+            with backend.looking() as world:
                 q = q_drive.copy()
                 q[self.base_idx[:2]] = away
-                backend.set_robot_q(q)
+                world.set_robot_q(q)
                 for k, o in enumerate(held):
-                    backend.set_object_pose(o, T_from_xyyaw(away[0] + k + 1, away[1], 0.0))
-                return visibility.sightlines(backend, eyes, points, backend.object_id(obj), cam.near)
+                    world.set_object_pose(o, T_from_xyyaw(away[0] + k + 1, away[1], 0.0))
+                return visibility.sightlines(world, eyes, points, world.object_id(obj), cam.near)
         return seen
 
 

@@ -3,7 +3,7 @@
 Each sampler is a generator that takes an explicit ``numpy.random.Generator`` and yields
 candidates or :class:`Rejection` records (stage, reason, values) for the search utility to count
 and log; none knows about the search tree or about logging. Whatever moves the simulator to test
-a candidate does so inside ``backend.state_saver()``.
+a candidate does so in a look (``backend.looking()``), which leaves the run untouched.
 
 Failure classes for the generator's statistics: ``base_sampling`` when
 :func:`base_pose_candidates` yields no :class:`BaseCandidate` (every rejection has a stage
@@ -212,7 +212,7 @@ def base_pose_candidates(spec: RobotSpec, kin: Kinematics, world: CollisionWorld
     ``min_reach_margin_m`` for every torso of the reach model), ``base_visibility`` (with a
     backend and ``object_name``: ray-cast visible fraction of the object from the eyes camera at
     the 'untucked' torso, turned towards ``look_point_world``, below ``min_visible_fraction``; the
-    robot is placed there inside one state saver per batch). The survivors of a batch are yielded
+    robot is placed there in one look per batch). The survivors of a batch are yielded
     sorted by :class:`ScoreWeights` score (ties by draw order). Pass ``reach`` to reuse a
     :class:`ReachModel` (building one takes ~5 ms).
     """

@@ -167,27 +167,28 @@ def visibility_at(backend: SimBackend, spec: RobotSpec, qs: np.ndarray, object_n
                   aim_at_world: np.ndarray | None = None, width: int = 128, height: int = 128) -> np.ndarray:
     """(N,) :func:`visible_fraction` of ``object_name`` from the eyes camera with the robot at each of ``qs``.
 
-    The robot is moved inside one state saver. With ``aim_at_world`` the camera keeps its position
-    but is turned (upright) towards that point: an estimate of what a look-at of the torso would see.
+    The robot is moved in one look (:meth:`~momagen.sim_backends.base.SimBackend.looking`). With
+    ``aim_at_world`` the camera keeps its position but is turned (upright) towards that point: an
+    estimate of what a look-at of the torso would see.
     """
     qs = np.asarray(qs, float).reshape(-1, len(spec.joint_names))
     cam = spec.cameras[spec.head_camera]
     oid = backend.object_id(object_name)
     out = np.zeros(len(qs))
-    with backend.state_saver():
-        points_world = transform_points(backend.object_pose(object_name), points_body)
+    with backend.looking() as world:
+        points_world = transform_points(world.object_pose(object_name), points_body)
         for i, q in enumerate(qs):
-            backend.set_robot_q(q)
-            T_world_camera = backend.link_pose(cam.frame)
+            world.set_robot_q(q)
+            T_world_camera = world.link_pose(cam.frame)
             if aim_at_world is not None:
                 T_world_camera = T_look_at(T_world_camera[:3, 3], aim_at_world)
-            out[i] = visible_fraction(backend, cam, T_world_camera, points_world, oid, width, height)
+            out[i] = visible_fraction(world, cam, T_world_camera, points_world, oid, width, height)
     return out
 
 
 def make_visibility_fn(backend: SimBackend, spec: RobotSpec, object_name: str, points_body: np.ndarray,
                        width: int = 128, height: int = 128) -> Callable[[np.ndarray], float]:
-    """A function ``q -> visible fraction`` of ``object_name`` from the eyes camera (the world is restored)."""
+    """A function ``q -> visible fraction`` of ``object_name`` from the eyes camera (in a look: the run is untouched)."""
     return lambda q: float(visibility_at(backend, spec, q, object_name, points_body, None, width, height)[0])
 
 
@@ -261,15 +262,15 @@ def recorded_navigation_visibility(backend: SimBackend, spec: RobotSpec, q: np.n
     """:func:`shows_object` at each recorded step of ``frames`` (step -> target), the robot at
     ``q[step]`` and every object of ``object_poses`` (name -> (T, 7) position and quaternion xyzw)
     teleported to that step (no physics step: the run's own states, not a re-run). The world is
-    restored afterwards."""
+    not changed (one look)."""
     corners = {name: body_corners(backend.scene.body(name)) for name in set(frames.values())}
     seen = []
-    with backend.state_saver():
+    with backend.looking() as world:
         for t, target in sorted(frames.items()):
-            backend.set_robot_q(q[t])
+            world.set_robot_q(q[t])
             for name, poses in object_poses.items():
-                backend.set_object_pose(name, make_T(poses[t][:3], poses[t][3:7]))
-            seen.append(shows_object(backend, spec, target, corners[target], width, height))
+                world.set_object_pose(name, make_T(poses[t][:3], poses[t][3:7]))
+            seen.append(shows_object(world, spec, target, corners[target], width, height))
     return seen
 
 
@@ -280,10 +281,10 @@ def navigation_visibility_frames(backend: SimBackend, spec: RobotSpec, q_path: n
     q_path, index = _frames(q_path, spec, every)
     oid = backend.object_id(object_name)
     seen = np.zeros(len(index), bool)
-    with backend.state_saver():
+    with backend.looking() as world:
         for k, t in enumerate(index):
-            backend.set_robot_q(q_path[t])
-            seen[k] = segmentation_visible(backend.render(spec.head_camera, width, height), oid)
+            world.set_robot_q(q_path[t])
+            seen[k] = segmentation_visible(world.render(spec.head_camera, width, height), oid)
     return index, seen
 
 

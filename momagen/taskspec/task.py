@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from momagen.errors import SpecError, UnknownNameError, read_yaml
+from momagen.planning.collision import check_keyframes
 from momagen.sim_backends.base import BackendConfig
 from momagen.taskspec.levels import LevelSpec, validate_randomization
 from momagen.taskspec.predicates import validate_success
@@ -180,6 +181,7 @@ def _parse(path: Path, data: Any) -> TaskSpec:
     robot = load_robot(top["robot"]) if isinstance(top["robot"], str) else None
     if robot is None:
         raise _fail(path, "robot", f"expected a robot name, got {top['robot']!r}")
+    check_keyframes(robot)
 
     scene_ref = top["scene"]
     scene_path = SCENES_DIR / f"{scene_ref}.yaml" if isinstance(scene_ref, str) and "/" not in scene_ref \
