@@ -93,6 +93,29 @@ def test_kill_9_at_random_moments_of_appends_keeps_whole_demos(tmp_path):
     assert count >= 2
 
 
+def test_a_staged_demo_that_cannot_be_unlinked_is_dropped_by_a_rewrite(tmp_path, monkeypatch):
+    """A kill before the staged demo's flush can leave links h5py cannot delete ("len not positive
+    after adjustment for EOA", seen once in the random kills above under load): the next writer
+    then copies everything else into a new file, and the whole demos stay."""
+    path = tmp_path / "d.hdf5"
+    with DemoWriter(path, info_of(SOURCE)) as writer:
+        writer.append(load_demo(SOURCE))
+    with h5py.File(path, "a") as f:
+        f.create_group(f"{STAGING_PREFIX}demo_1").create_dataset("actions", data=np.zeros(3))
+    unlink = h5py.Group.__delitem__
+
+    def refuse(group, name):
+        if name.startswith(STAGING_PREFIX):
+            raise KeyError("Couldn't delete link (len not positive after adjustment for EOA)")
+        unlink(group, name)
+    monkeypatch.setattr(h5py.Group, "__delitem__", refuse)
+    with DemoWriter(path, info_of(SOURCE), mode="a") as writer:
+        assert writer.num_demos == 1 and writer.append(load_demo(SOURCE)) == "demo_1"
+    assert assert_whole(path) == 2
+    with h5py.File(path, "r") as f:
+        assert not any(k.startswith(STAGING_PREFIX) for k in f) and f.attrs["task"] == "pick_cup"
+
+
 def test_a_demo_killed_after_its_arrays_but_before_its_move_is_invisible_then_removed(tmp_path):
     path = tmp_path / "d.hdf5"
     script = textwrap.dedent(f"""

@@ -439,6 +439,21 @@ def demo_index(name: str) -> int | None:
     return int(name[5:]) if name.startswith("demo_") and name[5:].isdigit() else None
 
 
+def copy_without_staging(path: Path) -> None:
+    """Rewrite ``path`` without the half-written demo a killed writer left (h5py cannot unlink a group
+    whose metadata the kill left past the end of the file: "len not positive after adjustment for
+    EOA"): every other object is copied into a new file that then replaces it, so the whole demos
+    of ``data/`` are kept as they were."""
+    tmp = path.with_name(path.name + ".rebuilt")
+    with h5py.File(path, "r") as src, h5py.File(tmp, "w", libver=LIBVER) as dst:
+        for key, value in src.attrs.items():
+            dst.attrs[key] = value
+        for name in src:
+            if not name.startswith(STAGING_PREFIX):
+                src.copy(src[name], dst, name=name)
+    tmp.replace(path)
+
+
 class DemoWriter:
     """Appends demos to ``path`` as ``data/demo_<i>``, each written completely, then moved into
     ``data/`` and flushed (see the module docstring: a kill at any moment leaves whole demos only).
@@ -452,9 +467,16 @@ class DemoWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.file = h5py.File(self.path, mode, libver=LIBVER)
-        for name in [k for k in self.file if k.startswith(STAGING_PREFIX)]:
-            log.info("%s: removing %s, a demo a killed writer left half-written", self.path, name)
-            del self.file[name]
+        staged = [k for k in self.file if k.startswith(STAGING_PREFIX)]
+        if staged:
+            log.info("%s: removing %s, a demo a killed writer left half-written", self.path, ", ".join(staged))
+            try:
+                for name in staged:
+                    del self.file[name]
+            except (KeyError, OSError):  # killed before its flush: its links point past the file's end
+                self.file.close()
+                copy_without_staging(self.path)
+                self.file = h5py.File(self.path, "a", libver=LIBVER)
         data = self.file.require_group("data")
         for key, value in info.attrs().items():
             self.file.attrs[key] = value
