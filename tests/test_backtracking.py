@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import networkx as nx
 import numpy as np
@@ -34,7 +35,7 @@ from momagen.planning.collision import CollisionWorld
 from momagen.planning.kinematics import Kinematics
 from momagen.sim_backends import make_backend
 from momagen.tamp import source
-from momagen.tamp.config import GenerationConfig
+from momagen.tamp.config import GenerationConfig, load_config
 from momagen.tamp.generator import Attempt, AttemptResult
 from momagen.tamp.methods import get_method
 from momagen.taskspec.task import TaskSpec, load_task
@@ -190,6 +191,18 @@ def test_without_backtracking_the_attempt_fails_in_phase_1(task, source_demo, ph
     assert np.allclose(first_tried_base(graph), alcove.stand_xyyaw, atol=2e-3)
     assert len(executed(graph, 0)) == 1 and not executed(graph, 1)
     assert trapped(graph, executed(graph, 0)[0])
+
+
+def test_the_papers_budget_keeps_the_first_executed_plan_of_a_phase(task, source_demo, phases, alcove, backend, kin):
+    """``backtrack_phases: false`` (``configs/paper_budget.yaml``): the plans that would solve it
+    with backtracking are never tried; phase 1 still retries its own drives."""
+    paper = load_config(Path(__file__).parents[1] / "configs" / "paper_budget.yaml")
+    assert not paper.backtrack_phases and paper.plans_per_phase == 3
+    attempt = make_attempt(task, source_demo, phases, alcove, backend, kin, replace(WITH, backtrack_phases=False))
+    result = attempt.run()
+    graph = attempt.tree.graph
+    assert not result.success and (result.failure, result.failure_phase) == ("base_plan", 1), result.reason
+    assert len(executed(graph, 0)) == 1 and trapped(graph, executed(graph, 0)[0])
 
 
 def test_with_backtracking_another_base_solves_it(task, source_demo, phases, alcove, backend, kin):

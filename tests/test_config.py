@@ -42,7 +42,7 @@ def test_missing_config_file(tmp_path):
 
 def test_grasp_mode_is_the_tasks_unless_the_config_says_otherwise():
     assert load_task("pick_cup").backend_config(**GenerationConfig().backend_overrides()).grasp_mode == "physical"
-    assert load_task("put_dishes_away").backend_config(**GenerationConfig().backend_overrides()).grasp_mode == "assisted"
+    assert load_task("clean_frying_pan").backend_config(**GenerationConfig().backend_overrides()).grasp_mode == "assisted"
     forced = GenerationConfig(grasp_mode="assisted").backend_overrides()
     assert load_task("pick_cup").backend_config(**forced).grasp_mode == "assisted"
 

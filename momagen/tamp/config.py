@@ -42,6 +42,11 @@ class GenerationConfig:
     plans_per_phase: int = 3
     """Candidate plans of one phase that are executed before the search backs up to the previous
     phase (each execution costs simulation time; IK and planning failures do not count)."""
+    backtrack_phases: bool = True
+    """Whether a phase that finds no plan backs up into the previous phase's other plans. False is
+    the paper's loop (its Algorithm 1 goes through the subtasks once, with up to 3 navigation
+    retries each): the first executed plan of a phase is kept, and the attempt fails where a later
+    phase does (``configs/paper_budget.yaml``)."""
     visibility_points: int = 48
     """Points sampled on the target's surface for ray-cast visibility."""
     base_plan_checks: int = 40_000

@@ -148,11 +148,15 @@ class Attempt:
             if executed >= self.config.plans_per_phase:
                 break
             snap = cmd.snapshot()
-            if self.monitored_execute(i, plan) and self.solve_phase(i + 1, plan.node):
+            executed_ok = self.monitored_execute(i, plan)
+            if executed_ok and self.solve_phase(i + 1, plan.node):
                 self.tree.set_outcome(node, "ok", log=False)
                 return True
             executed += len(cmd.steps) > snap.steps  # a plan that failed before simulating is free
             cmd.restore(snap)
+            if executed_ok and not self.config.backtrack_phases:
+                self.tree.set_outcome(node, "fail", "a later phase failed (backtrack_phases is off)", log=False)
+                return False
         self.tree.set_outcome(node, "fail", "no plan of this phase led to success", log=False)
         return False
 
