@@ -485,9 +485,9 @@ class SimBackend(abc.ABC):
     def looking(self) -> Iterator[SimBackend]:
         """A world to look in: the current scene, robot and objects, in which a sampler may teleport
         (``set_robot_q``, ``set_object_pose``) and sense (``render``, ``ray_cast``, ``link_pose``)
-        while this world's run stays as it is. Here: this backend inside a :meth:`state_saver`,
-        which with :attr:`exact_restore` leaves the run exactly as it was; a backend without it
-        gives a separate world (PyBullet: a second client). Steps taken in it are not allowed."""
+        while this world's run stays as it is. Here: this backend inside a :meth:`state_saver`; a
+        backend whose undone teleports change the run gives a separate world instead (PyBullet: a
+        second client). Steps taken in it are not allowed."""
         with self.state_saver():
             yield self
 

@@ -38,8 +38,9 @@ Things about PyBullet that this module works around:
   backend's own state and the journal of every call that changed the run since the load (steps,
   teleports, put-backs); it never changes the run. A restore after steps loads the scene again
   and makes those calls again, which gives the saved run bit for bit, caches and sleep included
-  (Bullet is deterministic), at the cost of re-simulating the steps since the load (measured:
-  put_dishes_away and tidy_table attempts restore at most about once, to step 0 or to half way).
+  (Bullet is deterministic), at the cost of re-simulating the steps since the load (measured with
+  assisted plates: put_dishes_away D0 and tidy_table D1 attempts restore at most once, to step 0
+  or about half way; with physical plates one put_dishes_away attempt restored 16 times).
   A restore with no physics step since its save (a teleport undone) only puts back what moved,
   with no step and no collision detection, so the run goes on exactly as if nothing had been done
   when no body moved and the robot touched nothing: :attr:`PyBulletBackend.pass_repeats` says

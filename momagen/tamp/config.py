@@ -81,9 +81,10 @@ class GenerationConfig:
     """Share of successful demos re-run open loop from their initial scene (the replay audit of
     :mod:`momagen.executors.attempt`): one that does not reach success so fails its attempt. The
     demo kept is always the search's own pass. A demo whose pass the backend cannot vouch for
-    (``SimBackend.pass_repeats`` False: on PyBullet a restore after steps, whose run repeats the
-    saved one only approximately, made 1 to 5 of 20 tidy_table successes fail to replay) is re-run
-    whatever this share, unless it is 0 (no audit at all)."""
+    (``SimBackend.pass_repeats`` False: on PyBullet a teleport undone in the world being run that
+    moved a body, or the robot while it touched something) is re-run whatever this share, unless
+    it is 0 (no audit at all). (Before PyBullet's restores were exact, a pass that backtracked
+    repeated only approximately, and 1 to 5 of 20 tidy_table successes failed to replay.)"""
     grasp_mode: str = ""
     """Grasp model of the backend while generating (see BackendConfig): ``physical`` (objects held
     by finger friction and force) or ``assisted`` (a fixed joint once both fingers touch, like
